@@ -1,0 +1,12 @@
+//! voxcap: real-time markerless multi-camera motion capture.
+//!
+//! The method is Lei & Zheng's voxel-based geometric model fit: silhouettes
+//! from N synchronised cameras are carved into a visual hull of 5 mm voxels,
+//! and a body of 12 cylinders and a head sphere on an 18-joint skeleton is
+//! fitted to the hull's surface voxels, root first, each joint searching the
+//! range its GM(1,1) grey prediction gives. See `docs/architecture.md` for
+//! how the stages fit together.
+
+pub mod info;
+
+pub use voxcap_core as core;
