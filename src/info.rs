@@ -48,7 +48,13 @@ pub struct SessionInfo {
 
 fn dir_size(dir: &Path) -> u64 {
     std::fs::read_dir(dir)
-        .map(|rd| rd.filter_map(|e| e.ok()).filter_map(|e| e.metadata().ok()).filter(|m| m.is_file()).map(|m| m.len()).sum())
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter_map(|e| e.metadata().ok())
+                .filter(|m| m.is_file())
+                .map(|m| m.len())
+                .sum()
+        })
         .unwrap_or(0)
 }
 
@@ -56,7 +62,15 @@ pub fn info(reader: &SessionReader) -> SessionInfo {
     let m = reader.manifest();
     let rig = reader.rig();
     let idx = reader.index();
-    let mut cams: Vec<CameraInfo> = rig.cameras.iter().map(|c| CameraInfo { id: c.id.clone(), frames: 0, drops: 0 }).collect();
+    let mut cams: Vec<CameraInfo> = rig
+        .cameras
+        .iter()
+        .map(|c| CameraInfo {
+            id: c.id.clone(),
+            frames: 0,
+            drops: 0,
+        })
+        .collect();
     let mut complete = 0;
     let mut gaps = Vec::new();
     for (i, fs) in idx.iter().enumerate() {
@@ -71,7 +85,10 @@ pub fn info(reader: &SessionReader) -> SessionInfo {
             cams[f.camera as usize].drops -= 1;
         }
         if i > 0 && fs.pulse > idx[i - 1].pulse + 1 {
-            gaps.push(PulseGap { from: idx[i - 1].pulse + 1, to: fs.pulse - 1 });
+            gaps.push(PulseGap {
+                from: idx[i - 1].pulse + 1,
+                to: fs.pulse - 1,
+            });
         }
     }
     let n = idx.len() as u64;
@@ -105,30 +122,63 @@ impl SessionInfo {
     pub fn to_text(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        let _ = writeln!(s, "session    {} ({}, {})", self.path, self.kind, if self.closed { "closed cleanly" } else { "not closed: recording or cut off" });
+        let _ = writeln!(
+            s,
+            "session    {} ({}, {})",
+            self.path,
+            self.kind,
+            if self.closed {
+                "closed cleanly"
+            } else {
+                "not closed: recording or cut off"
+            }
+        );
         let _ = writeln!(
             s,
             "framesets  {} ({} complete, {} incomplete, {} background) at {} Hz, {:.2} s",
-            self.framesets, self.complete, self.incomplete, self.background_framesets, self.rate_hz, self.duration_s
+            self.framesets,
+            self.complete,
+            self.incomplete,
+            self.background_framesets,
+            self.rate_hz,
+            self.duration_s
         );
         match (self.pulse_first, self.pulse_last) {
             (Some(a), Some(b)) => {
                 let _ = writeln!(s, "pulses     {a}..{b}, {} gaps", self.pulse_gaps.len());
                 for g in self.pulse_gaps.iter().take(10) {
-                    let _ = writeln!(s, "  missing  {}..{} ({} pulses)", g.from, g.to, g.to - g.from + 1);
+                    let _ = writeln!(
+                        s,
+                        "  missing  {}..{} ({} pulses)",
+                        g.from,
+                        g.to,
+                        g.to - g.from + 1
+                    );
                 }
             }
             _ => {
                 let _ = writeln!(s, "pulses     none");
             }
         }
-        let _ = writeln!(s, "size       {:.1} MB ({} frames)", self.size_bytes as f64 / 1e6, self.codec);
+        let _ = writeln!(
+            s,
+            "size       {:.1} MB ({} frames)",
+            self.size_bytes as f64 / 1e6,
+            self.codec
+        );
         let _ = writeln!(s, "extras     truth={} masks={}", self.truth, self.masks);
         if let Some(t) = self.truncated_bytes {
-            let _ = writeln!(s, "truncated  {t} bytes after the last complete frameset are ignored");
+            let _ = writeln!(
+                s,
+                "truncated  {t} bytes after the last complete frameset are ignored"
+            );
         }
         for c in &self.cameras {
-            let _ = writeln!(s, "  {:<10} {:>7} frames {:>6} drops", c.id, c.frames, c.drops);
+            let _ = writeln!(
+                s,
+                "  {:<10} {:>7} frames {:>6} drops",
+                c.id, c.frames, c.drops
+            );
         }
         s
     }
@@ -158,5 +208,9 @@ pub fn check_session(dir: &Path) -> Result<CheckReport, SessionError> {
         }
     }
     let truth = r.read_truth()?;
-    Ok(CheckReport { info: info(&r), frames_read: frames, truth_records: truth.len() })
+    Ok(CheckReport {
+        info: info(&r),
+        frames_read: frames,
+        truth_records: truth.len(),
+    })
 }

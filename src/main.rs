@@ -6,7 +6,11 @@ use std::process::ExitCode;
 use voxcap_core::config::Config;
 
 #[derive(Parser)]
-#[command(name = "voxcap", version, about = "Real-time markerless multi-camera motion capture")]
+#[command(
+    name = "voxcap",
+    version,
+    about = "Real-time markerless multi-camera motion capture"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -47,7 +51,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if let Some(dir) = session {
                 let r = voxcap::info::check_session(&dir)?;
                 print!("{}", r.info.to_text());
-                println!("ok: {} frames and {} truth records read, every checksum matches", r.frames_read, r.truth_records);
+                println!(
+                    "ok: {} frames and {} truth records read, every checksum matches",
+                    r.frames_read, r.truth_records
+                );
                 return Ok(ExitCode::SUCCESS);
             }
             let cfg = match &config {

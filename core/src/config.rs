@@ -6,8 +6,8 @@
 //!
 //! Paths inside a config are relative to the directory of the config file.
 
-use crate::diag::{exact, from_toml, ConfigError};
-use crate::geometry::import::{import, CalibrationFormat, ImportOptions};
+use crate::diag::{ConfigError, exact, from_toml};
+use crate::geometry::import::{CalibrationFormat, ImportOptions, import};
 use crate::rig::{Rig, RigFile};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
@@ -136,7 +136,11 @@ impl Volume {
     /// Voxels along each axis.
     pub fn dims(&self) -> [usize; 3] {
         let e = (self.max_mm - self.min_mm) / self.voxel_mm;
-        [e.x.round() as usize, e.y.round() as usize, e.z.round() as usize]
+        [
+            e.x.round() as usize,
+            e.y.round() as usize,
+            e.z.round() as usize,
+        ]
     }
 
     pub fn centre_mm(&self) -> DVec3 {
@@ -149,7 +153,10 @@ impl Volume {
         if !min.is_finite() || !max.is_finite() {
             return Err(ConfigError::new(file, "volume", "corners must be finite"));
         }
-        for (axis, (a, b)) in ["x", "y", "z"].iter().zip(min.to_array().iter().zip(max.to_array())) {
+        for (axis, (a, b)) in ["x", "y", "z"]
+            .iter()
+            .zip(min.to_array().iter().zip(max.to_array()))
+        {
             if *a >= b {
                 return Err(ConfigError::new(
                     file,
@@ -176,7 +183,10 @@ impl Volume {
             return Err(ConfigError::new(
                 file,
                 "volume.voxel_mm",
-                format!("= {v}: the volume would be {}×{}×{} voxels (at most 4096 per axis)", d[0], d[1], d[2]),
+                format!(
+                    "= {v}: the volume would be {}×{}×{} voxels (at most 4096 per axis)",
+                    d[0], d[1], d[2]
+                ),
             ));
         }
         Ok(vol)
@@ -634,8 +644,18 @@ impl Config {
     }
 
     fn validate(path: &Path, mut raw: RawConfig, base: &Path) -> Result<Config, ConfigError> {
-        let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
-        let sources = [raw.rig.file.is_some(), raw.rig.inline.is_some(), raw.rig.calibration.is_some()];
+        let resolve = |p: &Path| {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            }
+        };
+        let sources = [
+            raw.rig.file.is_some(),
+            raw.rig.inline.is_some(),
+            raw.rig.calibration.is_some(),
+        ];
         if sources.iter().filter(|s| **s).count() != 1 {
             return Err(ConfigError::new(
                 path,
@@ -649,6 +669,13 @@ impl Config {
                 let rf: RigFile = from_toml(&p, EMBEDDED_PAPER16)?;
                 rf.to_rig(&p, "")?
             } else {
+                if !p.is_file() {
+                    return Err(ConfigError::new(
+                        path,
+                        "rig.file",
+                        format!("= \"{}\": no rig file at {}", file.display(), p.display()),
+                    ));
+                }
                 Rig::load(&p)?
             }
         } else if let Some(inline) = &raw.rig.inline {
@@ -663,17 +690,28 @@ impl Config {
             let cameras = import(c.format, &p, &opts)
                 .map_err(|e| ConfigError::new(path, "rig.calibration", e.to_string()))?;
             let rate = raw.rig.rate_hz.ok_or_else(|| {
-                ConfigError::new(path, "rig.rate_hz", "required with `rig.calibration` (the file has no frame rate)")
+                ConfigError::new(
+                    path,
+                    "rig.rate_hz",
+                    "required with `rig.calibration` (the file has no frame rate)",
+                )
             })?;
             Rig {
-                name: p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+                name: p
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
                 rate_hz: rate,
                 cameras,
             }
         };
         if let Some(rate) = raw.rig.rate_hz {
             if !(rate.is_finite() && rate > 0.0 && rate <= 10_000.0) {
-                return Err(ConfigError::new(path, "rig.rate_hz", format!("= {rate}: expected a rate in Hz between 0 and 10000")));
+                return Err(ConfigError::new(
+                    path,
+                    "rig.rate_hz",
+                    format!("= {rate}: expected a rate in Hz between 0 and 10000"),
+                ));
             }
             rig.rate_hz = rate;
         }
@@ -681,19 +719,35 @@ impl Config {
 
         // Trigger
         let t = &raw.trigger;
-        if let Some(r) = t.rate_hz {
-            if !(r.is_finite() && (0.1..=1000.0).contains(&r)) {
-                return Err(ConfigError::new(path, "trigger.rate_hz", format!("= {r}: expected 0.1 to 1000 Hz")));
-            }
+        if let Some(r) = t.rate_hz
+            && !(r.is_finite() && (0.1..=1000.0).contains(&r))
+        {
+            return Err(ConfigError::new(
+                path,
+                "trigger.rate_hz",
+                format!("= {r}: expected 0.1 to 1000 Hz"),
+            ));
         }
         if t.mode == TriggerMode::Triggerbox && t.device.is_none() {
-            return Err(ConfigError::new(path, "trigger.device", "mode = \"triggerbox\" needs the serial device path"));
+            return Err(ConfigError::new(
+                path,
+                "trigger.device",
+                "mode = \"triggerbox\" needs the serial device path",
+            ));
         }
         if !(t.max_round_trip_ms.is_finite() && t.max_round_trip_ms > 0.0) {
-            return Err(ConfigError::new(path, "trigger.max_round_trip_ms", format!("= {}: must be positive", t.max_round_trip_ms)));
+            return Err(ConfigError::new(
+                path,
+                "trigger.max_round_trip_ms",
+                format!("= {}: must be positive", t.max_round_trip_ms),
+            ));
         }
         if t.clock_query_ms == 0 {
-            return Err(ConfigError::new(path, "trigger.clock_query_ms", "= 0: must be at least 1 ms"));
+            return Err(ConfigError::new(
+                path,
+                "trigger.clock_query_ms",
+                "= 0: must be at least 1 ms",
+            ));
         }
         if let Some(d) = &raw.trigger.device {
             raw.trigger.device = Some(resolve(d));
@@ -719,10 +773,15 @@ impl Config {
                 return Err(ConfigError::new(path, format!("{key}.id"), msg));
             }
             if acq.cameras[..i].iter().any(|o| o.id == c.id) {
-                return Err(ConfigError::new(path, format!("{key}.id"), format!("= \"{}\": listed twice", c.id)));
+                return Err(ConfigError::new(
+                    path,
+                    format!("{key}.id"),
+                    format!("= \"{}\": listed twice", c.id),
+                ));
             }
             if let Some(src) = &c.trigger_source {
-                let ok = src == "Software" || (src.starts_with("Line") && src[4..].parse::<u8>().is_ok());
+                let ok = src == "Software"
+                    || (src.starts_with("Line") && src[4..].parse::<u8>().is_ok());
                 if !ok {
                     return Err(ConfigError::new(
                         path,
@@ -731,22 +790,38 @@ impl Config {
                     ));
                 }
             }
-            if let Some(e) = c.exposure_us {
-                if !(e.is_finite() && e > 0.0 && e < 1e7) {
-                    return Err(ConfigError::new(path, format!("{key}.exposure_us"), format!("= {e}: expected a positive exposure in µs")));
-                }
+            if let Some(e) = c.exposure_us
+                && !(e.is_finite() && e > 0.0 && e < 1e7)
+            {
+                return Err(ConfigError::new(
+                    path,
+                    format!("{key}.exposure_us"),
+                    format!("= {e}: expected a positive exposure in µs"),
+                ));
             }
-            if let Some(p) = c.packet_size {
-                if !(576..=16384).contains(&p) {
-                    return Err(ConfigError::new(path, format!("{key}.packet_size"), format!("= {p}: expected 576 to 16384 bytes")));
-                }
+            if let Some(p) = c.packet_size
+                && !(576..=16384).contains(&p)
+            {
+                return Err(ConfigError::new(
+                    path,
+                    format!("{key}.packet_size"),
+                    format!("= {p}: expected 576 to 16384 bytes"),
+                ));
             }
             let backend = c.backend.unwrap_or(acq.backend);
             if backend == Backend::Gige && c.device_id.is_none() {
-                return Err(ConfigError::new(path, format!("{key}.device_id"), "a GigE camera needs its Aravis device id or serial"));
+                return Err(ConfigError::new(
+                    path,
+                    format!("{key}.device_id"),
+                    "a GigE camera needs its Aravis device id or serial",
+                ));
             }
             if backend == Backend::V4l2 && c.device.is_none() {
-                return Err(ConfigError::new(path, format!("{key}.device"), "a V4L2 camera needs its device path"));
+                return Err(ConfigError::new(
+                    path,
+                    format!("{key}.device"),
+                    "a V4L2 camera needs its device path",
+                ));
             }
         }
         if acq.backend != Backend::Sim {
@@ -755,7 +830,10 @@ impl Config {
                     return Err(ConfigError::new(
                         path,
                         "acquisition.camera",
-                        format!("rig camera \"{}\" has no [[acquisition.camera]] entry (backend {:?} needs a device)", cam.id, acq.backend),
+                        format!(
+                            "rig camera \"{}\" has no [[acquisition.camera]] entry (backend {:?} needs a device)",
+                            cam.id, acq.backend
+                        ),
                     ));
                 }
             }
@@ -764,39 +842,71 @@ impl Config {
         // Sync
         let s = &raw.sync;
         if !(s.deadline_ms.is_finite() && s.deadline_ms > 0.0 && s.deadline_ms < 10_000.0) {
-            return Err(ConfigError::new(path, "sync.deadline_ms", format!("= {}: expected 0 to 10000 ms", s.deadline_ms)));
+            return Err(ConfigError::new(
+                path,
+                "sync.deadline_ms",
+                format!("= {}: expected 0 to 10000 ms", s.deadline_ms),
+            ));
         }
         if !(1..=1024).contains(&s.queue_depth) {
-            return Err(ConfigError::new(path, "sync.queue_depth", format!("= {}: expected 1 to 1024", s.queue_depth)));
+            return Err(ConfigError::new(
+                path,
+                "sync.queue_depth",
+                format!("= {}: expected 1 to 1024", s.queue_depth),
+            ));
         }
         // Silhouette / carve / track
         let sil = &raw.silhouette;
         if sil.background_frames == 0 || sil.background_frames > 1000 {
-            return Err(ConfigError::new(path, "silhouette.background_frames", format!("= {}: expected 1 to 1000", sil.background_frames)));
+            return Err(ConfigError::new(
+                path,
+                "silhouette.background_frames",
+                format!("= {}: expected 1 to 1000", sil.background_frames),
+            ));
         }
         if !(sil.k_sigma.is_finite() && sil.k_sigma > 0.0) {
-            return Err(ConfigError::new(path, "silhouette.k_sigma", format!("= {}: must be positive", sil.k_sigma)));
+            return Err(ConfigError::new(
+                path,
+                "silhouette.k_sigma",
+                format!("= {}: must be positive", sil.k_sigma),
+            ));
         }
         let c = &raw.carve;
         if !c.top_cell_voxels.is_power_of_two() || c.top_cell_voxels > 256 {
-            return Err(ConfigError::new(path, "carve.top_cell_voxels", format!("= {}: expected a power of two up to 256", c.top_cell_voxels)));
+            return Err(ConfigError::new(
+                path,
+                "carve.top_cell_voxels",
+                format!("= {}: expected a power of two up to 256", c.top_cell_voxels),
+            ));
         }
         if c.tolerate_misses as usize >= rig.cameras.len() {
             return Err(ConfigError::new(
                 path,
                 "carve.tolerate_misses",
-                format!("= {}: must be less than the number of cameras ({})", c.tolerate_misses, rig.cameras.len()),
+                format!(
+                    "= {}: must be less than the number of cameras ({})",
+                    c.tolerate_misses,
+                    rig.cameras.len()
+                ),
             ));
         }
         if !(3..=64).contains(&raw.track.window) {
-            return Err(ConfigError::new(path, "track.window", format!("= {}: expected 3 to 64 samples", raw.track.window)));
+            return Err(ConfigError::new(
+                path,
+                "track.window",
+                format!("= {}: expected 3 to 64 samples", raw.track.window),
+            ));
         }
         if let Some(p) = &raw.track.profile {
             raw.track.profile = Some(resolve(p));
         }
         for (i, f) in raw.outputs.files.iter_mut().enumerate() {
             if f.path.as_os_str().is_empty() {
-                return Err(ConfigError::new(path, format!("outputs.files[{i}].path"), "must not be empty"));
+                return Err(ConfigError::new(
+                    path,
+                    format!("outputs.files[{i}].path"),
+                    "must not be empty",
+                ));
             }
             f.path = resolve(&f.path);
         }
@@ -804,22 +914,45 @@ impl Config {
             raw.recording.dir = Some(resolve(d));
         }
         if !(1..=100_000).contains(&raw.recording.queue_depth) {
-            return Err(ConfigError::new(path, "recording.queue_depth", format!("= {}: expected 1 to 100000", raw.recording.queue_depth)));
+            return Err(ConfigError::new(
+                path,
+                "recording.queue_depth",
+                format!("= {}: expected 1 to 100000", raw.recording.queue_depth),
+            ));
         }
         if let Some(sim) = &raw.simulate {
             for (i, f) in sim.fake_gige.iter().enumerate() {
                 if f.serial.is_empty() || !f.serial.chars().all(|c| c.is_ascii_alphanumeric()) {
-                    return Err(ConfigError::new(path, format!("simulate.fake_gige[{i}].serial"), format!("= \"{}\": expected letters and digits", f.serial)));
+                    return Err(ConfigError::new(
+                        path,
+                        format!("simulate.fake_gige[{i}].serial"),
+                        format!("= \"{}\": expected letters and digits", f.serial),
+                    ));
                 }
                 if !f.address.is_loopback() {
-                    return Err(ConfigError::new(path, format!("simulate.fake_gige[{i}].address"), format!("= {}: fake cameras live on loopback (127.x.y.z)", f.address)));
+                    return Err(ConfigError::new(
+                        path,
+                        format!("simulate.fake_gige[{i}].address"),
+                        format!("= {}: fake cameras live on loopback (127.x.y.z)", f.address),
+                    ));
                 }
                 if sim.fake_gige[..i].iter().any(|o| o.address == f.address) {
-                    return Err(ConfigError::new(path, format!("simulate.fake_gige[{i}].address"), format!("= {}: two fakes on one address misroute commands", f.address)));
+                    return Err(ConfigError::new(
+                        path,
+                        format!("simulate.fake_gige[{i}].address"),
+                        format!(
+                            "= {}: two fakes on one address misroute commands",
+                            f.address
+                        ),
+                    ));
                 }
             }
             if sim.triggerbox && raw.trigger.device.is_none() {
-                return Err(ConfigError::new(path, "simulate.triggerbox", "needs trigger.device: the path where the simulated triggerbox's pty appears"));
+                return Err(ConfigError::new(
+                    path,
+                    "simulate.triggerbox",
+                    "needs trigger.device: the path where the simulated triggerbox's pty appears",
+                ));
             }
         }
         Ok(Config {
@@ -864,7 +997,8 @@ impl Config {
             self.rate_hz()
         );
         for c in &self.rig.cameras {
-            let p = c.centre_in_world() + glam::DVec3::ZERO * 0.0 + glam::DVec3::splat(0.0);
+            // Adding +0 prints -0.0 as 0.
+            let p = c.centre_in_world() + glam::DVec3::ZERO;
             let acq = self.camera_acquisition(&c.id);
             let backend = acq.backend.unwrap_or(self.raw.acquisition.backend);
             let _ = writeln!(
@@ -884,20 +1018,35 @@ impl Config {
         let _ = writeln!(
             s,
             "volume   [{:.0}, {:.0}, {:.0}] .. [{:.0}, {:.0}, {:.0}] mm at {} mm = {}×{}×{} voxels",
-            v.min_mm.x, v.min_mm.y, v.min_mm.z, v.max_mm.x, v.max_mm.y, v.max_mm.z, v.voxel_mm, d[0], d[1], d[2]
+            v.min_mm.x,
+            v.min_mm.y,
+            v.min_mm.z,
+            v.max_mm.x,
+            v.max_mm.y,
+            v.max_mm.z,
+            v.voxel_mm,
+            d[0],
+            d[1],
+            d[2]
         );
         let t = &self.raw.trigger;
         let _ = writeln!(
             s,
             "trigger  {:?}{}",
             t.mode,
-            t.device.as_ref().map(|d| format!(" on {}", d.display())).unwrap_or_default()
+            t.device
+                .as_ref()
+                .map(|d| format!(" on {}", d.display()))
+                .unwrap_or_default()
         );
         let o = &self.raw.outputs;
         let _ = writeln!(
             s,
             "outputs  websocket={} osc={} files={}",
-            o.websocket.as_ref().map(|w| w.listen.to_string()).unwrap_or_else(|| "off".into()),
+            o.websocket
+                .as_ref()
+                .map(|w| w.listen.to_string())
+                .unwrap_or_else(|| "off".into()),
             o.osc.len(),
             o.files.len()
         );
@@ -929,7 +1078,9 @@ mod tests {
     }
 
     fn load(text: &str) -> Result<Config, ConfigError> {
-        let full = format!("[rig]\ninline = {{ rate_hz = 30.0, camera = [{{ id = \"a\", size = [640, 480], fx = 500.0, fy = 500.0, cx = 320.0, cy = 240.0, camera_from_world = {{ rodrigues = [0.0, 0.0, 0.0], translation_mm = [0.0, 0.0, 3000.0] }} }}] }}\n{text}");
+        let full = format!(
+            "[rig]\ninline = {{ rate_hz = 30.0, camera = [{{ id = \"a\", size = [640, 480], fx = 500.0, fy = 500.0, cx = 320.0, cy = 240.0, camera_from_world = {{ rodrigues = [0.0, 0.0, 0.0], translation_mm = [0.0, 0.0, 3000.0] }} }}] }}\n{text}"
+        );
         Config::from_text(Path::new("c.toml"), &full, Path::new("."))
     }
 

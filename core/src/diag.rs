@@ -52,7 +52,10 @@ pub fn line_of(text: &str, offset: usize) -> usize {
 }
 
 /// The closest candidate to `word`, if it is close enough to be a likely typo.
-pub fn did_you_mean<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+pub fn did_you_mean<'a>(
+    word: &str,
+    candidates: impl IntoIterator<Item = &'a str>,
+) -> Option<&'a str> {
     candidates
         .into_iter()
         .map(|c| (strsim::jaro_winkler(word, c), c))
@@ -196,7 +199,9 @@ pub mod exact {
         }
     }
 
-    pub fn matrix_opt<'de, D, const R: usize, const C: usize>(d: D) -> Result<Option<[[f64; C]; R]>, D::Error>
+    pub fn matrix_opt<'de, D, const R: usize, const C: usize>(
+        d: D,
+    ) -> Result<Option<[[f64; C]; R]>, D::Error>
     where
         D: Deserializer<'de>,
     {
@@ -204,7 +209,7 @@ pub mod exact {
             Some(rows) => {
                 let rows: Vec<[f64; C]> = rows
                     .into_iter()
-                    .map(|r| to_array::<D::Error, f64, C>(r))
+                    .map(to_array::<D::Error, f64, C>)
                     .collect::<Result<_, _>>()?;
                 to_array(rows).map(Some)
             }

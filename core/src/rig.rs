@@ -21,10 +21,10 @@
 //! translation_mm = [0.0, 0.0, 0.0]
 //! ```
 
-use crate::diag::{exact, from_toml, ConfigError};
+use crate::diag::{ConfigError, exact, from_toml};
 use crate::geometry::{
-    rodrigues_from_rotation, rotation_defect, rotation_from_rodrigues, Camera, Distortion,
-    Intrinsics, Isometry3,
+    Camera, Distortion, Intrinsics, Isometry3, rodrigues_from_rotation, rotation_defect,
+    rotation_from_rodrigues,
 };
 use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
@@ -89,10 +89,18 @@ fn is_zero(v: &f64) -> bool {
 #[serde(deny_unknown_fields)]
 pub struct PoseEntry {
     /// Rotation matrix rows. Give this or `rodrigues`.
-    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "exact::matrix_opt")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "exact::matrix_opt"
+    )]
     pub rotation: Option<[[f64; 3]; 3]>,
     /// Rodrigues vector (axis × angle in radians). Give this or `rotation`.
-    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "exact::array_opt")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "exact::array_opt"
+    )]
     pub rodrigues: Option<[f64; 3]>,
     /// Translation, mm.
     #[serde(deserialize_with = "exact::array")]
@@ -102,7 +110,11 @@ pub struct PoseEntry {
 impl CameraEntry {
     pub fn from_camera(c: &Camera) -> Self {
         let r = c.camera_from_world.rotation;
-        let rows = [r.row(0).to_array(), r.row(1).to_array(), r.row(2).to_array()];
+        let rows = [
+            r.row(0).to_array(),
+            r.row(1).to_array(),
+            r.row(2).to_array(),
+        ];
         let i = &c.intrinsics;
         Self {
             id: c.id.clone(),
@@ -123,22 +135,32 @@ impl CameraEntry {
 
     /// Validates into a camera; errors name `key_prefix.field`.
     pub fn to_camera(&self, file: &Path, key_prefix: &str) -> Result<Camera, ConfigError> {
-        let bad = |field: &str, msg: String| ConfigError::new(file, format!("{key_prefix}.{field}"), msg);
+        let bad =
+            |field: &str, msg: String| ConfigError::new(file, format!("{key_prefix}.{field}"), msg);
         if self.id.trim().is_empty() {
             return Err(bad("id", "camera id must not be empty".into()));
         }
         let [w, h] = self.size;
         if w == 0 || h == 0 || w > 65535 || h > 65535 {
-            return Err(bad("size", format!("= [{w}, {h}]: expected [width, height] between 1 and 65535")));
+            return Err(bad(
+                "size",
+                format!("= [{w}, {h}]: expected [width, height] between 1 and 65535"),
+            ));
         }
         for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(bad(name, format!("= {v}: expected a positive focal length in pixels")));
+                return Err(bad(
+                    name,
+                    format!("= {v}: expected a positive focal length in pixels"),
+                ));
             }
         }
         for (name, v) in [("cx", self.cx), ("cy", self.cy), ("skew", self.skew)] {
             if !v.is_finite() {
-                return Err(bad(name, format!("= {v}: expected a finite number of pixels")));
+                return Err(bad(
+                    name,
+                    format!("= {v}: expected a finite number of pixels"),
+                ));
             }
         }
         if let Some(i) = self.distortion.iter().position(|v| !v.is_finite()) {
@@ -152,7 +174,9 @@ impl CameraEntry {
                 if !(defect < 1e-6) {
                     return Err(bad(
                         "camera_from_world.rotation",
-                        format!("is not a rotation matrix (|RᵀR − I| or |det − 1| = {defect:.3e}, expected < 1e-6)"),
+                        format!(
+                            "is not a rotation matrix (|RᵀR − I| or |det − 1| = {defect:.3e}, expected < 1e-6)"
+                        ),
                     ));
                 }
                 m
@@ -165,15 +189,24 @@ impl CameraEntry {
                 rotation_from_rodrigues(v)
             }
             (Some(_), Some(_)) => {
-                return Err(bad("camera_from_world", "give either `rotation` or `rodrigues`, not both".into()));
+                return Err(bad(
+                    "camera_from_world",
+                    "give either `rotation` or `rodrigues`, not both".into(),
+                ));
             }
             (None, None) => {
-                return Err(bad("camera_from_world", "missing `rotation` (3×3 rows) or `rodrigues`".into()));
+                return Err(bad(
+                    "camera_from_world",
+                    "missing `rotation` (3×3 rows) or `rodrigues`".into(),
+                ));
             }
         };
         let t = DVec3::from_array(pose.translation_mm);
         if !t.is_finite() {
-            return Err(bad("camera_from_world.translation_mm", "must be finite".into()));
+            return Err(bad(
+                "camera_from_world.translation_mm",
+                "must be finite".into(),
+            ));
         }
         let intr = Intrinsics {
             width: w,
@@ -185,7 +218,11 @@ impl CameraEntry {
             skew: self.skew,
             distortion: Distortion::from_array(self.distortion),
         };
-        Ok(Camera::new(self.id.clone(), intr, Isometry3::new(rotation, t)))
+        Ok(Camera::new(
+            self.id.clone(),
+            intr,
+            Isometry3::new(rotation, t),
+        ))
     }
 }
 
@@ -200,31 +237,54 @@ impl RigFile {
 
     /// Validates into a rig. `key_root` prefixes key paths (e.g. `rig` inside a manifest).
     pub fn to_rig(&self, file: &Path, key_root: &str) -> Result<Rig, ConfigError> {
-        let prefix = |k: &str| if key_root.is_empty() { k.to_string() } else { format!("{key_root}.{k}") };
+        let prefix = |k: &str| {
+            if key_root.is_empty() {
+                k.to_string()
+            } else {
+                format!("{key_root}.{k}")
+            }
+        };
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 10_000.0) {
             return Err(ConfigError::new(
                 file,
                 prefix("rate_hz"),
-                format!("= {}: expected a frame rate in Hz between 0 and 10000", self.rate_hz),
+                format!(
+                    "= {}: expected a frame rate in Hz between 0 and 10000",
+                    self.rate_hz
+                ),
             ));
         }
         if self.cameras.is_empty() {
-            return Err(ConfigError::new(file, prefix("camera"), "a rig needs at least one camera"));
+            return Err(ConfigError::new(
+                file,
+                prefix("camera"),
+                "a rig needs at least one camera",
+            ));
         }
         if self.cameras.len() > 64 {
-            return Err(ConfigError::new(file, prefix("camera"), format!("{} cameras: at most 64 are supported", self.cameras.len())));
+            return Err(ConfigError::new(
+                file,
+                prefix("camera"),
+                format!("{} cameras: at most 64 are supported", self.cameras.len()),
+            ));
         }
         let mut cameras = Vec::with_capacity(self.cameras.len());
         for (i, c) in self.cameras.iter().enumerate() {
             let key = prefix(&format!("camera[{i}]"));
             if let Some(j) = self.cameras[..i].iter().position(|o| o.id == c.id) {
-                return Err(ConfigError::new(file, format!("{key}.id"), format!("= \"{}\": duplicate of camera[{j}]", c.id)));
+                return Err(ConfigError::new(
+                    file,
+                    format!("{key}.id"),
+                    format!("= \"{}\": duplicate of camera[{j}]", c.id),
+                ));
             }
             cameras.push(c.to_camera(file, &key)?);
         }
         Ok(Rig {
             name: self.name.clone().unwrap_or_else(|| {
-                file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+                file.file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
             }),
             rate_hz: self.rate_hz,
             cameras,
@@ -347,16 +407,22 @@ mod tests {
 
     #[test]
     fn bad_rotation_is_named() {
-        let text = sample().to_toml("").replacen("rotation = [[", "rotation = [[2.0, ", 1);
+        let text = sample()
+            .to_toml("")
+            .replacen("rotation = [[", "rotation = [[2.0, ", 1);
         // Now the first row has 4 entries: a type error at that key.
         let e = from_toml::<RigFile>(Path::new("t.toml"), &text).unwrap_err();
-        assert!(e.key.starts_with("camera[0].camera_from_world.rotation"), "{e}");
+        assert!(
+            e.key.starts_with("camera[0].camera_from_world.rotation"),
+            "{e}"
+        );
     }
 
     #[test]
     fn non_orthonormal_rotation_is_rejected() {
         let mut raw = RigFile::from_rig(&sample());
-        raw.cameras[1].camera_from_world.rotation = Some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.1]]);
+        raw.cameras[1].camera_from_world.rotation =
+            Some([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.1]]);
         let e = raw.to_rig(Path::new("r.toml"), "").unwrap_err();
         assert_eq!(e.key, "camera[1].camera_from_world.rotation");
     }

@@ -104,7 +104,10 @@ impl Joint {
     }
 
     pub fn from_name(name: &str) -> Option<Joint> {
-        Self::NAMES.iter().position(|n| *n == name).map(|i| Self::ALL[i])
+        Self::NAMES
+            .iter()
+            .position(|n| *n == name)
+            .map(|i| Self::ALL[i])
     }
 
     /// The parent joint (`None` for the root).
@@ -129,7 +132,9 @@ impl Joint {
     }
 
     pub fn children(self) -> impl Iterator<Item = Joint> {
-        Self::ALL.into_iter().filter(move |j| j.parent() == Some(self))
+        Self::ALL
+            .into_iter()
+            .filter(move |j| j.parent() == Some(self))
     }
 
     /// The mirror joint (left ↔ right); central joints map to themselves.
@@ -156,7 +161,9 @@ impl Joint {
 
     /// The bones: every (parent, child) pair, in joint order.
     pub fn bones() -> impl Iterator<Item = (Joint, Joint)> {
-        Self::ALL.into_iter().filter_map(|j| j.parent().map(|p| (p, j)))
+        Self::ALL
+            .into_iter()
+            .filter_map(|j| j.parent().map(|p| (p, j)))
     }
 }
 
@@ -338,7 +345,11 @@ pub fn slerp_unit(a: DVec3, b: DVec3, w: f64) -> DVec3 {
     if theta > std::f64::consts::PI - 1e-6 {
         // Opposite: rotate through any perpendicular.
         let perp = a.any_orthonormal_vector();
-        let half = if w < 0.5 { slerp_unit(a, perp, w * 2.0) } else { slerp_unit(perp, b, w * 2.0 - 1.0) };
+        let half = if w < 0.5 {
+            slerp_unit(a, perp, w * 2.0)
+        } else {
+            slerp_unit(perp, b, w * 2.0 - 1.0)
+        };
         return half;
     }
     let s = theta.sin();

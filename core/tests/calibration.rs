@@ -5,8 +5,8 @@
 use glam::DVec3;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
-use voxcap_core::geometry::import::{import, CalibrationFormat, ImportOptions};
-use voxcap_core::geometry::{rotation_from_rodrigues, Camera, Distortion, Intrinsics, Isometry3};
+use voxcap_core::geometry::import::{CalibrationFormat, ImportOptions, import};
+use voxcap_core::geometry::{Camera, Distortion, Intrinsics, Isometry3, rotation_from_rodrigues};
 use voxcap_core::rig::Rig;
 
 #[derive(Deserialize)]
@@ -33,21 +33,31 @@ fn data() -> PathBuf {
 }
 
 fn fixture() -> Fixture {
-    serde_json::from_str(&std::fs::read_to_string(data().join("opencv/projections.json")).unwrap()).unwrap()
+    serde_json::from_str(&std::fs::read_to_string(data().join("opencv/projections.json")).unwrap())
+        .unwrap()
 }
 
 fn check(set: &str, cams: &[Camera], entries: &[Entry]) -> f64 {
     assert_eq!(cams.len(), entries.len(), "{set}: camera count");
     let mut worst = 0.0f64;
     for e in entries {
-        let cam = cams.iter().find(|c| c.id == e.id).unwrap_or_else(|| panic!("{set}: camera {} not imported", e.id));
+        let cam = cams
+            .iter()
+            .find(|c| c.id == e.id)
+            .unwrap_or_else(|| panic!("{set}: camera {} not imported", e.id));
         assert_eq!([cam.width(), cam.height()], e.size, "{set}/{}", e.id);
         for (p, px) in e.points.iter().zip(&e.pixels) {
             let p_mm = DVec3::from_array(*p) * e.unit_mm;
-            let got = cam.project(p_mm).unwrap_or_else(|err| panic!("{set}/{}: {err:?}", e.id));
+            let got = cam
+                .project(p_mm)
+                .unwrap_or_else(|err| panic!("{set}/{}: {err:?}", e.id));
             let err = ((got.x - px[0]).powi(2) + (got.y - px[1]).powi(2)).sqrt();
             worst = worst.max(err);
-            assert!(err < 1e-3, "{set}/{}: {p:?} -> {got} but OpenCV says {px:?} ({err:.2e} px)", e.id);
+            assert!(
+                err < 1e-3,
+                "{set}/{}: {p:?} -> {got} but OpenCV says {px:?} ({err:.2e} px)",
+                e.id
+            );
         }
     }
     worst
@@ -59,14 +69,33 @@ fn importers_match_opencv_project_points() {
     let calib = data().join("calib");
     let opts = ImportOptions::default();
     let cases: Vec<(&str, Vec<Camera>)> = vec![
-        ("anipose", import(CalibrationFormat::Anipose, &calib.join("anipose/7cam.toml"), &opts).unwrap()),
-        ("caliscope", import(CalibrationFormat::Caliscope, &calib.join("caliscope/camera_array.toml"), &opts).unwrap()),
+        (
+            "anipose",
+            import(
+                CalibrationFormat::Anipose,
+                &calib.join("anipose/7cam.toml"),
+                &opts,
+            )
+            .unwrap(),
+        ),
+        (
+            "caliscope",
+            import(
+                CalibrationFormat::Caliscope,
+                &calib.join("caliscope/camera_array.toml"),
+                &opts,
+            )
+            .unwrap(),
+        ),
         (
             "easymocap",
             import(
                 CalibrationFormat::Easymocap,
                 &calib.join("easymocap"),
-                &ImportOptions { image_size: Some((1280, 720)), ..Default::default() },
+                &ImportOptions {
+                    image_size: Some((1280, 720)),
+                    ..Default::default()
+                },
             )
             .unwrap(),
         ),
@@ -75,7 +104,10 @@ fn importers_match_opencv_project_points() {
             import(
                 CalibrationFormat::Voxelpose,
                 &calib.join("shelf_campus/calibration_shelf.json"),
-                &ImportOptions { image_size: Some((1032, 776)), ..Default::default() },
+                &ImportOptions {
+                    image_size: Some((1032, 776)),
+                    ..Default::default()
+                },
             )
             .unwrap(),
         ),
@@ -84,11 +116,19 @@ fn importers_match_opencv_project_points() {
             import(
                 CalibrationFormat::Voxelpose,
                 &calib.join("shelf_campus/calibration_campus.json"),
-                &ImportOptions { image_size: Some((360, 288)), ..Default::default() },
+                &ImportOptions {
+                    image_size: Some((360, 288)),
+                    ..Default::default()
+                },
             )
             .unwrap(),
         ),
-        ("paper16", Rig::load(&data().join("../../config/rigs/paper16.toml")).unwrap().cameras),
+        (
+            "paper16",
+            Rig::load(&data().join("../../config/rigs/paper16.toml"))
+                .unwrap()
+                .cameras,
+        ),
     ];
     for (name, cams) in &cases {
         let worst = check(name, cams, &f.sets[*name]);
@@ -106,7 +146,14 @@ fn importers_match_opencv_project_points() {
         skew: 0.0,
         distortion: Distortion::from_array(e.dist.clone().try_into().unwrap()),
     };
-    let cam = Camera::new(&e.id, intr, Isometry3::new(rotation_from_rodrigues(DVec3::from_array(e.rvec)), DVec3::from_array(e.tvec)));
+    let cam = Camera::new(
+        &e.id,
+        intr,
+        Isometry3::new(
+            rotation_from_rodrigues(DVec3::from_array(e.rvec)),
+            DVec3::from_array(e.tvec),
+        ),
+    );
     check("strong", &[cam], &f.sets["strong"]);
 }
 
@@ -114,15 +161,26 @@ fn importers_match_opencv_project_points() {
 fn back_projection_inverts_the_fixture() {
     let f = fixture();
     let calib = data().join("calib");
-    let cams = import(CalibrationFormat::Caliscope, &calib.join("caliscope/camera_array.toml"), &ImportOptions::default()).unwrap();
+    let cams = import(
+        CalibrationFormat::Caliscope,
+        &calib.join("caliscope/camera_array.toml"),
+        &ImportOptions::default(),
+    )
+    .unwrap();
     for e in &f.sets["caliscope"] {
         let cam = cams.iter().find(|c| c.id == e.id).unwrap();
         for (p, px) in e.points.iter().zip(&e.pixels) {
             let p_mm = DVec3::from_array(*p) * e.unit_mm;
-            let (o, d) = cam.pixel_ray_in_world(glam::DVec2::new(px[0], px[1])).unwrap();
+            let (o, d) = cam
+                .pixel_ray_in_world(glam::DVec2::new(px[0], px[1]))
+                .unwrap();
             let v = p_mm - o;
             let miss = (v - d * v.dot(d)).length();
-            assert!(miss < 1e-3 * v.length() / cam.intrinsics.fx * 10.0, "{}: ray misses by {miss} mm", e.id);
+            assert!(
+                miss < 1e-3 * v.length() / cam.intrinsics.fx * 10.0,
+                "{}: ray misses by {miss} mm",
+                e.id
+            );
         }
     }
 }
@@ -137,10 +195,21 @@ fn importer_errors_name_file_and_place() {
         .replacen("matrix = [ [ 1852.4059883563652, 0.0, 719.5,], [ 0.0, 1852.4059883563652, 539.5,], [ 0.0, 0.0, 1.0,],]", "matrix = [ [ 1.0, 0.0, 2.0,], [ 0.0, 1.0, 2.0,],]", 1);
     let p = dir.path().join("calibration.toml");
     std::fs::write(&p, text).unwrap();
-    let e = import(CalibrationFormat::Anipose, &p, &ImportOptions::default()).unwrap_err().to_string();
-    assert!(e.contains("calibration.toml") && e.contains("cam_0") && e.contains("3x3"), "{e}");
+    let e = import(CalibrationFormat::Anipose, &p, &ImportOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("calibration.toml") && e.contains("cam_0") && e.contains("3x3"),
+        "{e}"
+    );
     // EasyMocap without an image size.
-    let e = import(CalibrationFormat::Easymocap, &calib.join("easymocap"), &ImportOptions::default()).unwrap_err().to_string();
+    let e = import(
+        CalibrationFormat::Easymocap,
+        &calib.join("easymocap"),
+        &ImportOptions::default(),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("intri.yml") && e.contains("image_size"), "{e}");
     // EasyMocap with a truncated extri.yml.
     let ed = dir.path().join("em");
@@ -148,19 +217,39 @@ fn importer_errors_name_file_and_place() {
     std::fs::copy(calib.join("easymocap/intri.yml"), ed.join("intri.yml")).unwrap();
     let ex = std::fs::read_to_string(calib.join("easymocap/extri.yml")).unwrap();
     std::fs::write(ed.join("extri.yml"), &ex[..ex.len() / 2]).unwrap();
-    let e = import(CalibrationFormat::Easymocap, &ed, &ImportOptions { image_size: Some((1280, 720)), ..Default::default() })
-        .unwrap_err()
-        .to_string();
+    let e = import(
+        CalibrationFormat::Easymocap,
+        &ed,
+        &ImportOptions {
+            image_size: Some((1280, 720)),
+            ..Default::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("extri.yml"), "{e}");
     // Caliscope with a non-rotation.
-    let text = std::fs::read_to_string(calib.join("caliscope/camera_array.toml")).unwrap().replacen("0.028454458274723926", "1.5", 1);
+    let text = std::fs::read_to_string(calib.join("caliscope/camera_array.toml"))
+        .unwrap()
+        .replacen("0.028454458274723926", "1.5", 1);
     let p = dir.path().join("camera_array.toml");
     std::fs::write(&p, text).unwrap();
-    let e = import(CalibrationFormat::Caliscope, &p, &ImportOptions::default()).unwrap_err().to_string();
+    let e = import(CalibrationFormat::Caliscope, &p, &ImportOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("cameras.0") && e.contains("orthonormal"), "{e}");
     // Voxelpose JSON with a syntax error reports line and column.
     let p = dir.path().join("c.json");
     std::fs::write(&p, "{\n \"0\": {\"R\": [1, 2,\n").unwrap();
-    let e = import(CalibrationFormat::Voxelpose, &p, &ImportOptions { image_size: Some((10, 10)), ..Default::default() }).unwrap_err().to_string();
+    let e = import(
+        CalibrationFormat::Voxelpose,
+        &p,
+        &ImportOptions {
+            image_size: Some((10, 10)),
+            ..Default::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("c.json") && e.contains("line"), "{e}");
 }

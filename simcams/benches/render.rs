@@ -1,7 +1,7 @@
 //! Render speed: one frameset (every camera) of the paper16 and lab8 rigs on
 //! one core, with the person mid-walk. Target: paper16 at >= 60 framesets/s.
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use simcams::motion::{builtin, timeline};
 use simcams::render::{RenderSettings, Renderer};
 use simcams::rig::RingRig;
@@ -16,7 +16,11 @@ fn bench(c: &mut Criterion) {
     for spec in [RingRig::paper16(), RingRig::lab8()] {
         let rig = spec.build(&volume);
         let mut r = Renderer::new(&rig, RenderSettings::default());
-        let mut imgs: Vec<Vec<u8>> = rig.cameras.iter().map(|c| vec![0; (c.width() * c.height()) as usize]).collect();
+        let mut imgs: Vec<Vec<u8>> = rig
+            .cameras
+            .iter()
+            .map(|c| vec![0; (c.width() * c.height()) as usize])
+            .collect();
         let mut k = 0u64;
         g.bench_function(spec.name.clone(), |b| {
             b.iter(|| {

@@ -8,7 +8,11 @@ use voxcap_core::rig::Rig;
 use voxcap_core::session::Codec;
 
 #[derive(Parser)]
-#[command(name = "simcams", version, about = "A simulated capture room for voxcap")]
+#[command(
+    name = "simcams",
+    version,
+    about = "A simulated capture room for voxcap"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -68,6 +72,12 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Report the render rate on one core (paper16 and lab8, a walking person).
+    BenchRender {
+        /// Seconds to render each rig for.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -77,7 +87,8 @@ enum CodecArg {
 }
 
 fn default_volume() -> Volume {
-    Volume::validate(&RawVolume::default(), std::path::Path::new("<default>")).expect("default volume is valid")
+    Volume::validate(&RawVolume::default(), std::path::Path::new("<default>"))
+        .expect("default volume is valid")
 }
 
 /// A rig by file or built-in name.
@@ -91,7 +102,10 @@ pub fn load_rig(spec: &str) -> anyhow::Result<Rig> {
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -104,11 +118,27 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
-        Cmd::Rig { cameras, width, height, rate, room_mm, mount_mm, name, out } => {
+        Cmd::Rig {
+            cameras,
+            width,
+            height,
+            rate,
+            room_mm,
+            mount_mm,
+            name,
+            out,
+        } => {
             anyhow::ensure!((1..=64).contains(&cameras), "--cameras must be 1..=64");
-            anyhow::ensure!(width >= 16 && height >= 16, "--width and --height must be at least 16");
+            anyhow::ensure!(
+                width >= 16 && height >= 16,
+                "--width and --height must be at least 16"
+            );
             let v = default_volume();
-            let name = name.unwrap_or_else(|| out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "rig".into()));
+            let name = name.unwrap_or_else(|| {
+                out.file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "rig".into())
+            });
             let spec = simcams::rig::RingRig {
                 cameras,
                 width,
@@ -122,12 +152,69 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let rig = spec.build(&v);
             let text = rig.to_toml(&spec.describe(&v, &rig));
             std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
-            println!("wrote {} ({} cameras, f = {} px)", out.display(), rig.cameras.len(), rig.cameras[0].intrinsics.fx);
+            println!(
+                "wrote {} ({} cameras, f = {} px)",
+                out.display(),
+                rig.cameras.len(),
+                rig.cameras[0].intrinsics.fx
+            );
             Ok(())
         }
-        Cmd::Render { rig, motion, frames, seed, background_frames, masks, shadow, noise, codec, out } => {
+        Cmd::BenchRender { seconds } => {
+            let v = default_volume();
+            let motion = simcams::motion::builtin::generate("walk", 30.0, 10.0).expect("builtin");
+            let (poses, _) = simcams::motion::timeline::person_frames(&motion, &v, 300)
+                .map_err(anyhow::Error::msg)?;
+            for spec in [
+                simcams::rig::RingRig::paper16(),
+                simcams::rig::RingRig::lab8(),
+            ] {
+                let rig = spec.build(&v);
+                let mut r = simcams::render::Renderer::new(&rig, Default::default());
+                let mut imgs: Vec<Vec<u8>> = rig
+                    .cameras
+                    .iter()
+                    .map(|c| vec![0; (c.width() * c.height()) as usize])
+                    .collect();
+                let start = std::time::Instant::now();
+                let mut n = 0u64;
+                while start.elapsed().as_secs_f64() < seconds {
+                    r.set_pose(Some(&poses[(n % 300) as usize]));
+                    for (i, img) in imgs.iter_mut().enumerate() {
+                        r.render(i, n, img, None);
+                    }
+                    n += 1;
+                }
+                let rate = n as f64 / start.elapsed().as_secs_f64();
+                println!(
+                    "{}: {} cameras {}x{}: {:.1} framesets/s on one core ({:.2} ms each)",
+                    spec.name,
+                    rig.cameras.len(),
+                    spec.width,
+                    spec.height,
+                    rate,
+                    1000.0 / rate
+                );
+            }
+            Ok(())
+        }
+        Cmd::Render {
+            rig,
+            motion,
+            frames,
+            seed,
+            background_frames,
+            masks,
+            shadow,
+            noise,
+            codec,
+            out,
+        } => {
             anyhow::ensure!(frames > 0, "--frames must be at least 1");
-            anyhow::ensure!(noise.is_finite() && (0.0..=50.0).contains(&noise), "--noise must be 0..=50");
+            anyhow::ensure!(
+                noise.is_finite() && (0.0..=50.0).contains(&noise),
+                "--noise must be 0..=50"
+            );
             let rig = load_rig(&rig)?;
             let job = simcams::session::RenderJob {
                 motion,
@@ -138,7 +225,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     CodecArg::Raw => Codec::Raw,
                     CodecArg::Png => Codec::Png,
                 },
-                settings: simcams::render::RenderSettings { seed, noise_sigma: noise, shadow, ..Default::default() },
+                settings: simcams::render::RenderSettings {
+                    seed,
+                    noise_sigma: noise,
+                    shadow,
+                    ..Default::default()
+                },
                 volume: default_volume(),
             };
             let s = simcams::session::render_session(&rig, &job, &out)?;

@@ -91,9 +91,21 @@ impl RingRig {
         let corners: Vec<DVec3> = (0..8)
             .map(|k| {
                 DVec3::new(
-                    if k & 1 == 0 { volume.min_mm.x } else { volume.max_mm.x },
-                    if k & 2 == 0 { volume.min_mm.y } else { volume.max_mm.y },
-                    if k & 4 == 0 { volume.min_mm.z } else { volume.max_mm.z },
+                    if k & 1 == 0 {
+                        volume.min_mm.x
+                    } else {
+                        volume.max_mm.x
+                    },
+                    if k & 2 == 0 {
+                        volume.min_mm.y
+                    } else {
+                        volume.max_mm.y
+                    },
+                    if k & 4 == 0 {
+                        volume.min_mm.z
+                    } else {
+                        volume.max_mm.z
+                    },
                 )
             })
             .collect();
@@ -105,7 +117,10 @@ impl RingRig {
                     Ok(px) => {
                         let mx = self.margin * self.width as f64;
                         let my = self.margin * self.height as f64;
-                        px.x >= mx && px.x <= self.width as f64 - 1.0 - mx && px.y >= my && px.y <= self.height as f64 - 1.0 - my
+                        px.x >= mx
+                            && px.x <= self.width as f64 - 1.0 - mx
+                            && px.y >= my
+                            && px.y <= self.height as f64 - 1.0 - my
                     }
                     Err(_) => false,
                 })

@@ -8,7 +8,8 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use voxcap_core::config::Volume;
 use voxcap_core::rig::{Rig, RigFile};
 use voxcap_core::session::{
-    Codec, FrameRef, Manifest, PixelFormat, SessionWriter, Source, TruthRecord, FORMAT_NAME, FORMAT_VERSION,
+    Codec, FORMAT_NAME, FORMAT_VERSION, FrameRef, Manifest, PixelFormat, SessionWriter, Source,
+    TruthRecord,
 };
 use voxcap_core::skeleton::JointPositions;
 
@@ -37,10 +38,14 @@ pub struct RenderSummary {
 }
 
 /// The person's pose at each person frameset of a job.
-pub fn job_poses(job: &RenderJob, rate_hz: f64) -> anyhow::Result<(Vec<JointPositions>, timeline::Placement)> {
+pub fn job_poses(
+    job: &RenderJob,
+    rate_hz: f64,
+) -> anyhow::Result<(Vec<JointPositions>, timeline::Placement)> {
     let seconds = job.frames as f64 / rate_hz + 1.0;
     let m = motion::load(&job.motion, rate_hz, seconds)?;
-    let (poses, placement) = timeline::person_frames(&m, &job.volume, job.frames).map_err(anyhow::Error::msg)?;
+    let (poses, placement) =
+        timeline::person_frames(&m, &job.volume, job.frames).map_err(anyhow::Error::msg)?;
     Ok((poses, placement))
 }
 
@@ -51,7 +56,10 @@ pub fn render_session(rig: &Rig, job: &RenderJob, out: &Path) -> anyhow::Result<
     let manifest = Manifest {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
-        created_unix_ms: SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0),
+        created_unix_ms: SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_millis() as u64)
+            .unwrap_or(0),
         rig: RigFile::from_rig(rig),
         pixel_format: PixelFormat::Mono8,
         codec: job.codec,
@@ -79,8 +87,16 @@ pub fn render_session(rig: &Rig, job: &RenderJob, out: &Path) -> anyhow::Result<
     let mut writer = SessionWriter::create(out, manifest)?;
     let mut renderer = Renderer::new(rig, job.settings.clone());
     let n_cams = rig.cameras.len();
-    let mut images: Vec<Vec<u8>> = rig.cameras.iter().map(|c| vec![0u8; (c.width() * c.height()) as usize]).collect();
-    let mut masks: Vec<Vec<u8>> = if job.masks { images.clone() } else { Vec::new() };
+    let mut images: Vec<Vec<u8>> = rig
+        .cameras
+        .iter()
+        .map(|c| vec![0u8; (c.width() * c.height()) as usize])
+        .collect();
+    let mut masks: Vec<Vec<u8>> = if job.masks {
+        images.clone()
+    } else {
+        Vec::new()
+    };
     let period_us = 1e6 / rig.rate_hz;
     let total = job.background_frames + job.frames;
     for k in 0..total {
@@ -89,7 +105,11 @@ pub fn render_session(rig: &Rig, job: &RenderJob, out: &Path) -> anyhow::Result<
         let pose = k.checked_sub(job.background_frames).map(|i| poses[i]);
         renderer.set_pose(pose.as_ref());
         for c in 0..n_cams {
-            let mask = if job.masks { Some(masks[c].as_mut_slice()) } else { None };
+            let mask = if job.masks {
+                Some(masks[c].as_mut_slice())
+            } else {
+                None
+            };
             renderer.render(c, pulse, &mut images[c], mask);
         }
         let frames: Vec<FrameRef> = rig

@@ -1,13 +1,15 @@
 //! BVH import on the real CMU files shipped in tests/data/motions, and on
 //! the common (Mixamo-style) naming through its built-in map and a map file.
 
-use simcams::motion::{self, builtin, timeline, BvhOptions};
+use simcams::motion::{self, BvhOptions, builtin, timeline};
 use std::path::{Path, PathBuf};
 use voxcap_core::config::{RawVolume, Volume};
 use voxcap_core::skeleton::Joint;
 
 fn data(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data").join(p)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/data")
+        .join(p)
 }
 
 fn volume() -> Volume {
@@ -17,22 +19,46 @@ fn volume() -> Volume {
 #[test]
 fn cmu_files_import_with_constant_bones_and_grounded_feet() {
     for name in ["131_01.bvh", "131_03.bvh"] {
-        let imp = motion::load_bvh(&data(&format!("motions/{name}")), 30.0, &BvhOptions::default()).unwrap();
+        let imp = motion::load_bvh(
+            &data(&format!("motions/{name}")),
+            30.0,
+            &BvhOptions::default(),
+        )
+        .unwrap();
         assert_eq!(imp.map_name, "cmu-cgspeed", "{name}");
-        assert_eq!(imp.unit_mm, 56.444, "{name}: unit guessed from the leg length");
+        assert_eq!(
+            imp.unit_mm, 56.444,
+            "{name}: unit guessed from the leg length"
+        );
         let m = &imp.motion;
         // 994 / 1102 frames at 120 fps resampled to 30 fps.
         let expect = if name == "131_01.bvh" { 249 } else { 276 };
         assert_eq!(m.frames.len(), expect, "{name}");
         // Bones that are one rigid BVH segment keep their length from the raw FK, within 1 mm.
         for j in [
-            Joint::LKnee, Joint::LAnkle, Joint::LFoot, Joint::RKnee, Joint::RAnkle, Joint::RFoot,
-            Joint::LElbow, Joint::LHand, Joint::RElbow, Joint::RHand, Joint::LHip, Joint::RHip,
-            Joint::LShoulder, Joint::RShoulder,
+            Joint::LKnee,
+            Joint::LAnkle,
+            Joint::LFoot,
+            Joint::RKnee,
+            Joint::RAnkle,
+            Joint::RFoot,
+            Joint::LElbow,
+            Joint::LHand,
+            Joint::RElbow,
+            Joint::RHand,
+            Joint::LHip,
+            Joint::RHip,
+            Joint::LShoulder,
+            Joint::RShoulder,
         ] {
             let ls: Vec<f64> = imp.raw.iter().map(|p| p.bone_length(j)).collect();
-            let (lo, hi) = ls.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
-            assert!(hi - lo < 1.0, "{name}: raw {j:?} length varies {lo:.2}..{hi:.2} mm");
+            let (lo, hi) = ls
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+            assert!(
+                hi - lo < 1.0,
+                "{name}: raw {j:?} length varies {lo:.2}..{hi:.2} mm"
+            );
         }
         // After retargeting to the paper's skeleton every bone is fixed.
         for p in &m.frames {
@@ -43,12 +69,28 @@ fn cmu_files_import_with_constant_bones_and_grounded_feet() {
         // ... and joints moved little (only the spine and neck chains flex).
         // The spine (root → breast) flexes by up to 45 mm in these clips, which the paper's
         // one-piece torso cannot express: the retargeted upper body moves by less than that.
-        assert!(imp.retarget_max_mm < 50.0, "{name}: retargeting moved a joint {:.1} mm", imp.retarget_max_mm);
+        assert!(
+            imp.retarget_max_mm < 50.0,
+            "{name}: retargeting moved a joint {:.1} mm",
+            imp.retarget_max_mm
+        );
         // Plausible human: thigh 350-500 mm, shank 350-500 mm, upper arm 230-350 mm.
         let l = m.lengths;
-        assert!((350.0..500.0).contains(&l.get(Joint::LKnee)), "thigh {}", l.get(Joint::LKnee));
-        assert!((350.0..500.0).contains(&l.get(Joint::LAnkle)), "shank {}", l.get(Joint::LAnkle));
-        assert!((230.0..350.0).contains(&l.get(Joint::LElbow)), "upper arm {}", l.get(Joint::LElbow));
+        assert!(
+            (350.0..500.0).contains(&l.get(Joint::LKnee)),
+            "thigh {}",
+            l.get(Joint::LKnee)
+        );
+        assert!(
+            (350.0..500.0).contains(&l.get(Joint::LAnkle)),
+            "shank {}",
+            l.get(Joint::LAnkle)
+        );
+        assert!(
+            (230.0..350.0).contains(&l.get(Joint::LElbow)),
+            "upper arm {}",
+            l.get(Joint::LElbow)
+        );
         // Placed in the volume: feet on the floor during the motion.
         let (frames, placement) = timeline::person_frames(m, &volume(), 300).unwrap();
         let mut grounded = 0;
@@ -61,18 +103,34 @@ fn cmu_files_import_with_constant_bones_and_grounded_feet() {
             ]
             .into_iter()
             .fold(f64::MAX, f64::min);
-            assert!(lowest > -40.0, "{name}: a foot sinks {lowest:.0} mm into the floor");
+            assert!(
+                lowest > -40.0,
+                "{name}: a foot sinks {lowest:.0} mm into the floor"
+            );
             if lowest < 50.0 {
                 grounded += 1;
             }
             for q in &p.0 {
-                assert!(q.x > -1000.0 && q.x < 1000.0 && q.y > -1000.0 && q.y < 1000.0, "{name}: leaves the volume");
+                assert!(
+                    q.x > -1000.0 && q.x < 1000.0 && q.y > -1000.0 && q.y < 1000.0,
+                    "{name}: leaves the volume"
+                );
             }
         }
         let hop = name == "131_03.bvh";
         let need = if hop { 0.85 } else { 0.98 };
-        assert!(grounded as f64 >= need * frames.len() as f64, "{name}: only {grounded}/{} frames touch the floor", frames.len());
-        eprintln!("{name}: {} frames, retarget max {:.1} mm, travel scale {:.2}, rotation {:.0}°", m.frames.len(), imp.retarget_max_mm, placement.travel_scale, placement.rotation_deg);
+        assert!(
+            grounded as f64 >= need * frames.len() as f64,
+            "{name}: only {grounded}/{} frames touch the floor",
+            frames.len()
+        );
+        eprintln!(
+            "{name}: {} frames, retarget max {:.1} mm, travel scale {:.2}, rotation {:.0}°",
+            m.frames.len(),
+            imp.retarget_max_mm,
+            placement.travel_scale,
+            placement.rotation_deg
+        );
     }
 }
 
@@ -128,7 +186,13 @@ fn common_bvh() -> String {
         let mut vals = vec![0.0f64; n_channels];
         vals[2] = f as f64 * 5.0; // walk forward along +Z
         vals[6 + 3 * 13] = 30.0 * f as f64; // LeftArm (13th joint): raise about Z
-        s.push_str(&vals.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(" "));
+        s.push_str(
+            &vals
+                .iter()
+                .map(|v| format!("{v}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+        );
         s.push('\n');
     }
     s
@@ -146,7 +210,11 @@ fn common_naming_is_detected_and_map_files_work() {
     // Y-up cm file → Z-up mm: the head is above the root, the left hip on +X.
     assert!(f0.get(Joint::Head).z > f0.get(Joint::Root).z + 500.0);
     assert!((f0.get(Joint::LHip).x - 90.0).abs() < 1e-6);
-    assert!((f0.get(Joint::Root).z - 930.0).abs() < 1e-6, "{}", f0.get(Joint::Root));
+    assert!(
+        (f0.get(Joint::Root).z - 930.0).abs() < 1e-6,
+        "{}",
+        f0.get(Joint::Root)
+    );
     // The same through an explicit map file.
     let map = dir.path().join("map.toml");
     let mut text = String::from("name = \"mine\"\n[joints]\n");
@@ -154,7 +222,10 @@ fn common_naming_is_detected_and_map_files_work() {
         let v = if let Some((a, b)) = src.split_once('+') {
             format!("{{ mid = [\"{a}\", \"{b}\"] }}")
         } else if let Some((a, b)) = src.split_once('>') {
-            format!("{{ lerp = [\"{a}\", \"{}\", 0.5] }}", b.split('|').nth(1).unwrap_or(b))
+            format!(
+                "{{ lerp = [\"{a}\", \"{}\", 0.5] }}",
+                b.split('|').nth(1).unwrap_or(b)
+            )
         } else {
             format!("\"{src}\"")
         };
@@ -162,7 +233,15 @@ fn common_naming_is_detected_and_map_files_work() {
     }
     std::fs::write(&map, &text).unwrap();
     let m = simcams::motion::map::JointMap::from_toml(&map).unwrap();
-    let imp2 = motion::load_bvh(&p, 30.0, &BvhOptions { map: Some(m), ..Default::default() }).unwrap();
+    let imp2 = motion::load_bvh(
+        &p,
+        30.0,
+        &BvhOptions {
+            map: Some(m),
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(imp2.map_name, "mine");
     assert_eq!(imp2.motion.frames[2], imp.motion.frames[2]);
     // A map file with a typo names the key.
@@ -174,7 +253,11 @@ fn common_naming_is_detected_and_map_files_work() {
 #[test]
 fn bad_bvh_reports_the_line_and_never_panics() {
     let text = std::fs::read_to_string(data("motions/131_01.bvh")).unwrap();
-    let bad = text.replacen("OFFSET 2.49329 -6.85026 0.00000", "OFFSET 2.49329 x 0.00000", 1);
+    let bad = text.replacen(
+        "OFFSET 2.49329 -6.85026 0.00000",
+        "OFFSET 2.49329 x 0.00000",
+        1,
+    );
     let e = simcams::motion::bvh::Bvh::parse(&bad, "131_01.bvh").unwrap_err();
     assert_eq!(e.line, 16);
     // Every prefix of the file is either valid or a clean error.

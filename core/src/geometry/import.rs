@@ -8,8 +8,11 @@
 //! | `caliscope` | `camera_array.toml` | `rotation` 3×3, `translation`: camera_from_world | metres |
 //! | `voxelpose` | Shelf/Campus `calibration_*.json` | `R`, `T` = camera centre in world: `x_cam = R (X − T)` | mm |
 
-use super::{nearest_rotation, rotation_defect, rotation_from_rodrigues, Camera, Distortion, Intrinsics, Isometry3};
 use super::opencv_yaml::{self, Node};
+use super::{
+    Camera, Distortion, Intrinsics, Isometry3, nearest_rotation, rotation_defect,
+    rotation_from_rodrigues,
+};
 use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -79,7 +82,11 @@ pub fn import(
 ) -> Result<Vec<Camera>, CalibError> {
     let unit = opts.unit_mm.unwrap_or(format.default_unit_mm());
     if !(unit.is_finite() && unit > 0.0) {
-        return Err(cerr(path, "units", format!("unit must be a positive length in mm, got {unit}")));
+        return Err(cerr(
+            path,
+            "units",
+            format!("unit must be a positive length in mm, got {unit}"),
+        ));
     }
     let cams = match format {
         CalibrationFormat::Easymocap => import_easymocap(path, unit, opts.image_size)?,
@@ -95,16 +102,28 @@ pub fn import(
 
 fn check_intrinsics(file: &Path, at: &str, k: &[f64], size: (u32, u32)) -> Result<(), CalibError> {
     if k.len() != 9 {
-        return Err(cerr(file, at, format!("camera matrix must be 3x3, found {} values", k.len())));
+        return Err(cerr(
+            file,
+            at,
+            format!("camera matrix must be 3x3, found {} values", k.len()),
+        ));
     }
-    if !(k[0] > 0.0 && k[4] > 0.0) || !k.iter().all(|v| v.is_finite()) {
+    if !(k[0] > 0.0 && k[4] > 0.0 && k.iter().all(|v| v.is_finite())) {
         return Err(cerr(file, at, "camera matrix needs positive finite fx, fy"));
     }
     if k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || (k[8] - 1.0).abs() > 1e-9 {
-        return Err(cerr(file, at, "camera matrix is not of the form [[fx s cx] [0 fy cy] [0 0 1]]"));
+        return Err(cerr(
+            file,
+            at,
+            "camera matrix is not of the form [[fx s cx] [0 fy cy] [0 0 1]]",
+        ));
     }
     if size.0 == 0 || size.1 == 0 {
-        return Err(cerr(file, at, format!("image size {}x{} is empty", size.0, size.1)));
+        return Err(cerr(
+            file,
+            at,
+            format!("image size {}x{} is empty", size.0, size.1),
+        ));
     }
     Ok(())
 }
@@ -136,7 +155,11 @@ fn make_camera(
     }
     let defect = rotation_defect(rotation);
     if !(defect < 1e-4) {
-        return Err(cerr(file, at, format!("rotation is not orthonormal (defect {defect:.2e})")));
+        return Err(cerr(
+            file,
+            at,
+            format!("rotation is not orthonormal (defect {defect:.2e})"),
+        ));
     }
     if !translation_mm.is_finite() {
         return Err(cerr(file, at, "translation must be finite"));
@@ -154,7 +177,11 @@ fn make_camera(
         skew: k[1],
         distortion: Distortion::from_array(d),
     };
-    Ok(Camera::new(id, intr, Isometry3::new(rotation, translation_mm)))
+    Ok(Camera::new(
+        id,
+        intr,
+        Isometry3::new(rotation, translation_mm),
+    ))
 }
 
 fn mat3_rows(v: &[f64]) -> DMat3 {
@@ -185,29 +212,49 @@ fn import_easymocap(
             .iter()
             .map(|n| match n {
                 Node::Scalar { text, .. } => Ok(text.clone()),
-                other => Err(cerr(&intri_path, format!("line {}", other.line()), "camera name is not a scalar")),
+                other => Err(cerr(
+                    &intri_path,
+                    format!("line {}", other.line()),
+                    "camera name is not a scalar",
+                )),
             })
             .collect::<Result<Vec<_>, _>>()?,
         Some(other) => {
-            return Err(cerr(&intri_path, format!("line {}", other.line()), "'names' is not a sequence"));
+            return Err(cerr(
+                &intri_path,
+                format!("line {}", other.line()),
+                "'names' is not a sequence",
+            ));
         }
-        None => return Err(cerr(&intri_path, "names", "missing the 'names' list of cameras")),
+        None => {
+            return Err(cerr(
+                &intri_path,
+                "names",
+                "missing the 'names' list of cameras",
+            ));
+        }
     };
     let mut cams = Vec::new();
     for name in names {
-        let mat = |file: &Path, root: &Node, key: &str| -> Result<Option<(usize, usize, Vec<f64>)>, CalibError> {
+        let mat = |file: &Path,
+                   root: &Node,
+                   key: &str|
+         -> Result<Option<(usize, usize, Vec<f64>)>, CalibError> {
             match root.get(key) {
                 None => Ok(None),
-                Some(n) => n
-                    .as_matrix()
-                    .map(Some)
-                    .ok_or_else(|| cerr(file, format!("{key} (line {})", n.line()), "not a matrix")),
+                Some(n) => n.as_matrix().map(Some).ok_or_else(|| {
+                    cerr(file, format!("{key} (line {})", n.line()), "not a matrix")
+                }),
             }
         };
         let (kr, kc, k) = mat(&intri_path, &intri, &format!("K_{name}"))?
             .ok_or_else(|| cerr(&intri_path, format!("K_{name}"), "missing camera matrix"))?;
         if (kr, kc) != (3, 3) {
-            return Err(cerr(&intri_path, format!("K_{name}"), format!("expected 3x3, found {kr}x{kc}")));
+            return Err(cerr(
+                &intri_path,
+                format!("K_{name}"),
+                format!("expected 3x3, found {kr}x{kc}"),
+            ));
         }
         let dist = mat(&intri_path, &intri, &format!("dist_{name}"))?
             .map(|(_, _, d)| d)
@@ -225,23 +272,40 @@ fn import_easymocap(
                 )
             })?,
         };
-        let rotation = if let Some((r, c, rot)) = mat(&extri_path, &extri, &format!("Rot_{name}"))? {
+        let rotation = if let Some((r, c, rot)) = mat(&extri_path, &extri, &format!("Rot_{name}"))?
+        {
             if (r, c) != (3, 3) {
-                return Err(cerr(&extri_path, format!("Rot_{name}"), format!("expected 3x3, found {r}x{c}")));
+                return Err(cerr(
+                    &extri_path,
+                    format!("Rot_{name}"),
+                    format!("expected 3x3, found {r}x{c}"),
+                ));
             }
             mat3_rows(&rot)
         } else if let Some((r, c, rv)) = mat(&extri_path, &extri, &format!("R_{name}"))? {
             if r * c != 3 {
-                return Err(cerr(&extri_path, format!("R_{name}"), format!("expected a 3x1 Rodrigues vector, found {r}x{c}")));
+                return Err(cerr(
+                    &extri_path,
+                    format!("R_{name}"),
+                    format!("expected a 3x1 Rodrigues vector, found {r}x{c}"),
+                ));
             }
             rotation_from_rodrigues(DVec3::new(rv[0], rv[1], rv[2]))
         } else {
-            return Err(cerr(&extri_path, format!("R_{name}"), "missing rotation (R_ or Rot_)"));
+            return Err(cerr(
+                &extri_path,
+                format!("R_{name}"),
+                "missing rotation (R_ or Rot_)",
+            ));
         };
         let (tr, tc, t) = mat(&extri_path, &extri, &format!("T_{name}"))?
             .ok_or_else(|| cerr(&extri_path, format!("T_{name}"), "missing translation"))?;
         if tr * tc != 3 {
-            return Err(cerr(&extri_path, format!("T_{name}"), format!("expected 3x1, found {tr}x{tc}")));
+            return Err(cerr(
+                &extri_path,
+                format!("T_{name}"),
+                format!("expected 3x1, found {tr}x{tc}"),
+            ));
         }
         cams.push(make_camera(
             &intri_path,
@@ -305,7 +369,11 @@ fn toml_numbers(file: &Path, at: &str, v: Option<&toml::Value>) -> Result<Vec<f6
 fn toml_size(file: &Path, at: &str, v: Option<&toml::Value>) -> Result<(u32, u32), CalibError> {
     let s = toml_numbers(file, at, v)?;
     if s.len() != 2 || s.iter().any(|x| *x < 1.0 || x.fract() != 0.0 || *x > 1e6) {
-        return Err(cerr(file, at, format!("expected [width, height] in pixels, found {s:?}")));
+        return Err(cerr(
+            file,
+            at,
+            format!("expected [width, height] in pixels, found {s:?}"),
+        ));
     }
     Ok((s[0] as u32, s[1] as u32))
 }
@@ -331,11 +399,19 @@ fn import_anipose(path: &Path, unit: f64) -> Result<Vec<Camera>, CalibError> {
         let dist = toml_numbers(path, &format!("{key}.distortions"), t.get("distortions"))?;
         let r = toml_numbers(path, &format!("{key}.rotation"), t.get("rotation"))?;
         if r.len() != 3 {
-            return Err(cerr(path, format!("{key}.rotation"), "expected a Rodrigues vector of 3 numbers"));
+            return Err(cerr(
+                path,
+                format!("{key}.rotation"),
+                "expected a Rodrigues vector of 3 numbers",
+            ));
         }
         let tr = toml_numbers(path, &format!("{key}.translation"), t.get("translation"))?;
         if tr.len() != 3 {
-            return Err(cerr(path, format!("{key}.translation"), "expected 3 numbers"));
+            return Err(cerr(
+                path,
+                format!("{key}.translation"),
+                "expected 3 numbers",
+            ));
         }
         cams.push(make_camera(
             path,
@@ -378,12 +454,20 @@ fn import_caliscope(path: &Path, unit: f64) -> Result<Vec<Camera>, CalibError> {
             9 => mat3_rows(&r),
             3 => rotation_from_rodrigues(DVec3::new(r[0], r[1], r[2])),
             n => {
-                return Err(cerr(path, format!("{at}.rotation"), format!("expected 3x3 or 3 numbers, found {n}")));
+                return Err(cerr(
+                    path,
+                    format!("{at}.rotation"),
+                    format!("expected 3x3 or 3 numbers, found {n}"),
+                ));
             }
         };
         let tr = toml_numbers(path, &format!("{at}.translation"), t.get("translation"))?;
         if tr.len() != 3 {
-            return Err(cerr(path, format!("{at}.translation"), "expected 3 numbers"));
+            return Err(cerr(
+                path,
+                format!("{at}.translation"),
+                "expected 3 numbers",
+            ));
         }
         let id = match t.get("cam_id") {
             Some(v) => match v.as_integer() {
@@ -415,7 +499,11 @@ fn import_voxelpose(
 ) -> Result<Vec<Camera>, CalibError> {
     let text = read_text(path)?;
     let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
-        cerr(path, format!("line {} column {}", e.line(), e.column()), e.to_string())
+        cerr(
+            path,
+            format!("line {} column {}", e.line(), e.column()),
+            e.to_string(),
+        )
     })?;
     let obj = value
         .as_object()
@@ -466,7 +554,11 @@ fn import_voxelpose(
         let kd = flat("k")?;
         let pd = flat("p")?;
         if kd.len() != 3 || pd.len() != 2 {
-            return Err(cerr(path, format!("{key}.k"), "expected k = 3 radial and p = 2 tangential coefficients"));
+            return Err(cerr(
+                path,
+                format!("{key}.k"),
+                "expected k = 3 radial and p = 2 tangential coefficients",
+            ));
         }
         let (fx, fy, cx, cy) = (scalar("fx")?, scalar("fy")?, scalar("cx")?, scalar("cy")?);
         let rotation = mat3_rows(&r);

@@ -102,7 +102,10 @@ pub fn nearest_rotation(m: DMat3) -> DMat3 {
             break;
         }
         let next = (r + r.inverse().transpose()) * 0.5;
-        let delta = (next - r).to_cols_array().iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let delta = (next - r)
+            .to_cols_array()
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v.abs()));
         r = next;
         if delta < 1e-15 {
             break;
@@ -235,7 +238,10 @@ impl Intrinsics {
     /// Normalised distorted coordinates to pixels.
     #[inline]
     pub fn to_pixel(&self, d: DVec2) -> DVec2 {
-        DVec2::new(self.fx * d.x + self.skew * d.y + self.cx, self.fy * d.y + self.cy)
+        DVec2::new(
+            self.fx * d.x + self.skew * d.y + self.cx,
+            self.fy * d.y + self.cy,
+        )
     }
 
     /// Pixels to normalised distorted coordinates.
@@ -273,7 +279,11 @@ fn default_max_r2() -> f64 {
 }
 
 impl Camera {
-    pub fn new(id: impl Into<String>, intrinsics: Intrinsics, camera_from_world: Isometry3) -> Self {
+    pub fn new(
+        id: impl Into<String>,
+        intrinsics: Intrinsics,
+        camera_from_world: Isometry3,
+    ) -> Self {
         let mut cam = Self {
             id: id.into(),
             intrinsics,
@@ -356,7 +366,9 @@ impl Camera {
         if n.length_squared() > self.max_r2 {
             return Err(Unprojectable::OutsideLens);
         }
-        Ok(self.intrinsics.to_pixel(self.intrinsics.distortion.apply(n)))
+        Ok(self
+            .intrinsics
+            .to_pixel(self.intrinsics.distortion.apply(n)))
     }
 
     /// Projects a point in the world frame (mm) to pixels, like `cv2.projectPoints`.
@@ -396,7 +408,12 @@ impl Camera {
     }
 
     /// A camera at `eye` looking at `target`, with world Z up projected as image up.
-    pub fn look_at(id: impl Into<String>, intrinsics: Intrinsics, eye: DVec3, target: DVec3) -> Self {
+    pub fn look_at(
+        id: impl Into<String>,
+        intrinsics: Intrinsics,
+        eye: DVec3,
+        target: DVec3,
+    ) -> Self {
         let z = (target - eye).normalize();
         let up = DVec3::Z;
         let mut x = z.cross(up);
@@ -427,7 +444,12 @@ mod tests {
             skew: 0.0,
             distortion: dist,
         };
-        Camera::look_at("c", intr, DVec3::new(3000.0, -2000.0, 2800.0), DVec3::new(0.0, 0.0, 1000.0))
+        Camera::look_at(
+            "c",
+            intr,
+            DVec3::new(3000.0, -2000.0, 2800.0),
+            DVec3::new(0.0, 0.0, 1000.0),
+        )
     }
 
     #[test]

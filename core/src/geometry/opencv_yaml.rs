@@ -10,11 +10,25 @@ use std::fmt;
 /// A parsed node.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Node {
-    Scalar { text: String, line: usize },
-    Seq { items: Vec<Node>, line: usize },
-    Map { entries: Vec<(String, Node)>, line: usize },
+    Scalar {
+        text: String,
+        line: usize,
+    },
+    Seq {
+        items: Vec<Node>,
+        line: usize,
+    },
+    Map {
+        entries: Vec<(String, Node)>,
+        line: usize,
+    },
     /// An `!!opencv-matrix` (row-major data).
-    Matrix { rows: usize, cols: usize, data: Vec<f64>, line: usize },
+    Matrix {
+        rows: usize,
+        cols: usize,
+        data: Vec<f64>,
+        line: usize,
+    },
 }
 
 impl Node {
@@ -58,7 +72,9 @@ impl Node {
     /// A matrix node, or a sequence of numbers (read as a 1×n matrix).
     pub fn as_matrix(&self) -> Option<(usize, usize, Vec<f64>)> {
         match self {
-            Node::Matrix { rows, cols, data, .. } => Some((*rows, *cols, data.clone())),
+            Node::Matrix {
+                rows, cols, data, ..
+            } => Some((*rows, *cols, data.clone())),
             Node::Seq { items, .. } => {
                 let data: Option<Vec<f64>> = items.iter().map(|n| n.as_f64()).collect();
                 data.map(|d| (1, d.len(), d))
@@ -117,10 +133,8 @@ fn strip_comment(s: &str) -> &str {
         match c {
             '\'' if !in_double => in_single = !in_single,
             '"' if !in_single => in_double = !in_double,
-            '#' if !in_single && !in_double => {
-                if i == 0 || s[..i].ends_with([' ', '\t']) {
-                    return &s[..i];
-                }
+            '#' if !in_single && !in_double && (i == 0 || s[..i].ends_with([' ', '\t'])) => {
+                return &s[..i];
             }
             _ => {}
         }
@@ -198,7 +212,10 @@ fn logical_lines(text: &str) -> Result<Vec<Line>, YamlError> {
         }
     }
     if let Some((line, _)) = pending {
-        return Err(err(line.no, "unterminated '[' (flow sequence never closed)"));
+        return Err(err(
+            line.no,
+            "unterminated '[' (flow sequence never closed)",
+        ));
     }
     Ok(out)
 }
@@ -404,16 +421,27 @@ fn matrix_from_map(key: &str, node: Node, line: usize) -> Result<Node, YamlError
     let rows = field("rows")?
         .as_f64()
         .filter(|v| *v >= 0.0 && v.fract() == 0.0)
-        .ok_or_else(|| err(line, format!("opencv-matrix \"{key}\": 'rows' is not a whole number")))?
-        as usize;
+        .ok_or_else(|| {
+            err(
+                line,
+                format!("opencv-matrix \"{key}\": 'rows' is not a whole number"),
+            )
+        })? as usize;
     let cols = field("cols")?
         .as_f64()
         .filter(|v| *v >= 0.0 && v.fract() == 0.0)
-        .ok_or_else(|| err(line, format!("opencv-matrix \"{key}\": 'cols' is not a whole number")))?
-        as usize;
+        .ok_or_else(|| {
+            err(
+                line,
+                format!("opencv-matrix \"{key}\": 'cols' is not a whole number"),
+            )
+        })? as usize;
     let dt = field("dt")?.as_str().unwrap_or("");
     if !matches!(dt, "d" | "f" | "i" | "u" | "s" | "w" | "c") {
-        return Err(err(line, format!("opencv-matrix \"{key}\": unsupported dt '{dt}'")));
+        return Err(err(
+            line,
+            format!("opencv-matrix \"{key}\": unsupported dt '{dt}'"),
+        ));
     }
     let data_node = field("data")?;
     let data = match data_node {
@@ -421,7 +449,10 @@ fn matrix_from_map(key: &str, node: Node, line: usize) -> Result<Node, YamlError
             .iter()
             .map(|n| {
                 n.as_f64().ok_or_else(|| {
-                    err(n.line(), format!("opencv-matrix \"{key}\": non-numeric data item"))
+                    err(
+                        n.line(),
+                        format!("opencv-matrix \"{key}\": non-numeric data item"),
+                    )
                 })
             })
             .collect::<Result<Vec<_>, _>>()?,

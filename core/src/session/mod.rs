@@ -209,7 +209,10 @@ pub fn decode_frame(
     match codec {
         Codec::Raw => {
             if payload.len() != n {
-                return Err(format!("raw frame of {width}x{height} needs {n} bytes, found {}", payload.len()));
+                return Err(format!(
+                    "raw frame of {width}x{height} needs {n} bytes, found {}",
+                    payload.len()
+                ));
             }
             out.clear();
             out.extend_from_slice(payload);
@@ -226,11 +229,18 @@ pub fn decode_frame(
                     info.width, info.height
                 ));
             }
-            if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Eight {
-                return Err(format!("PNG is {:?} {:?}, expected 8-bit greyscale", info.color_type, info.bit_depth));
+            if info.color_type != png::ColorType::Grayscale
+                || info.bit_depth != png::BitDepth::Eight
+            {
+                return Err(format!(
+                    "PNG is {:?} {:?}, expected 8-bit greyscale",
+                    info.color_type, info.bit_depth
+                ));
             }
             out.resize(n, 0);
-            let frame = reader.next_frame(out).map_err(|e| format!("bad PNG data: {e}"))?;
+            let frame = reader
+                .next_frame(out)
+                .map_err(|e| format!("bad PNG data: {e}"))?;
             if frame.buffer_size() != n {
                 return Err("PNG row layout does not match mono8".into());
             }

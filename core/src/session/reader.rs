@@ -81,18 +81,34 @@ fn u64_at(b: &[u8], o: usize) -> u64 {
 impl FrameFile {
     fn open(path: PathBuf, n_cams: usize) -> Result<Self, SessionError> {
         let file = File::open(&path).map_err(|e| SessionError::io(&path, e))?;
-        let len = file.metadata().map_err(|e| SessionError::io(&path, e))?.len();
+        let len = file
+            .metadata()
+            .map_err(|e| SessionError::io(&path, e))?
+            .len();
         let mut head = [0u8; FILE_HEADER_LEN as usize];
         if len < FILE_HEADER_LEN {
-            return Err(SessionError::corrupt(&path, 0, format!("file is {len} bytes, shorter than the 16-byte header")));
+            return Err(SessionError::corrupt(
+                &path,
+                0,
+                format!("file is {len} bytes, shorter than the 16-byte header"),
+            ));
         }
-        file.read_exact_at(&mut head, 0).map_err(|e| SessionError::io(&path, e))?;
+        file.read_exact_at(&mut head, 0)
+            .map_err(|e| SessionError::io(&path, e))?;
         if &head[..8] != FILE_MAGIC {
-            return Err(SessionError::corrupt(&path, 0, "not a voxcap frame file (bad magic)"));
+            return Err(SessionError::corrupt(
+                &path,
+                0,
+                "not a voxcap frame file (bad magic)",
+            ));
         }
         let version = u32_at(&head, 8);
         if version != FORMAT_VERSION {
-            return Err(SessionError::corrupt(&path, 8, format!("format version {version}, this voxcap reads {FORMAT_VERSION}")));
+            return Err(SessionError::corrupt(
+                &path,
+                8,
+                format!("format version {version}, this voxcap reads {FORMAT_VERSION}"),
+            ));
         }
         let mut ff = FrameFile {
             path,
@@ -129,7 +145,11 @@ impl FrameFile {
                 .read_exact_at(&mut buf, off)
                 .map_err(|e| SessionError::io(&path, e))?;
             if &buf[..4] != RECORD_MAGIC {
-                return Err(SessionError::corrupt(&path, off, "expected a frameset record (magic FSET)"));
+                return Err(SessionError::corrupt(
+                    &path,
+                    off,
+                    "expected a frameset record (magic FSET)",
+                ));
             }
             let header_len = u32_at(&buf, 4) as usize;
             let n = u16_at(&buf, 24) as usize;
@@ -150,7 +170,11 @@ impl FrameFile {
                 .map_err(|e| SessionError::io(&path, e))?;
             let stored = u32_at(&buf, header_len - 4);
             if crc32fast::hash(&buf[..header_len - 4]) != stored {
-                return Err(SessionError::corrupt(&path, off, "frameset header checksum mismatch"));
+                return Err(SessionError::corrupt(
+                    &path,
+                    off,
+                    "frameset header checksum mismatch",
+                ));
             }
             let pulse = u64_at(&buf, 8);
             let t_us = u64_at(&buf, 16) as i64;
@@ -165,24 +189,48 @@ impl FrameFile {
                 let camera = u16_at(b, 0);
                 let eoff = off + e as u64;
                 if camera as usize >= n_cams {
-                    return Err(SessionError::corrupt(&path, eoff, format!("camera index {camera}, the rig has {n_cams}")));
+                    return Err(SessionError::corrupt(
+                        &path,
+                        eoff,
+                        format!("camera index {camera}, the rig has {n_cams}"),
+                    ));
                 }
                 if frames.iter().any(|f: &FrameIndex| f.camera == camera) {
-                    return Err(SessionError::corrupt(&path, eoff, format!("camera {camera} appears twice")));
+                    return Err(SessionError::corrupt(
+                        &path,
+                        eoff,
+                        format!("camera {camera} appears twice"),
+                    ));
                 }
-                let codec = Codec::from_byte(b[2])
-                    .ok_or_else(|| SessionError::corrupt(&path, eoff + 2, format!("unknown codec {}", b[2])))?;
+                let codec = Codec::from_byte(b[2]).ok_or_else(|| {
+                    SessionError::corrupt(&path, eoff + 2, format!("unknown codec {}", b[2]))
+                })?;
                 if b[3] != 0 {
-                    return Err(SessionError::corrupt(&path, eoff + 3, format!("unknown pixel format {}", b[3])));
+                    return Err(SessionError::corrupt(
+                        &path,
+                        eoff + 3,
+                        format!("unknown pixel format {}", b[3]),
+                    ));
                 }
                 let width = u16_at(b, 4) as u32;
                 let height = u16_at(b, 6) as u32;
-                if width == 0 || height == 0 || (width as usize * height as usize) > MAX_FRAME_PIXELS {
-                    return Err(SessionError::corrupt(&path, eoff + 4, format!("frame size {width}x{height}")));
+                if width == 0
+                    || height == 0
+                    || (width as usize * height as usize) > MAX_FRAME_PIXELS
+                {
+                    return Err(SessionError::corrupt(
+                        &path,
+                        eoff + 4,
+                        format!("frame size {width}x{height}"),
+                    ));
                 }
                 let payload_len = u32_at(b, 32);
                 if codec == Codec::Raw && payload_len as u64 != width as u64 * height as u64 {
-                    return Err(SessionError::corrupt(&path, eoff + 32, format!("raw {width}x{height} frame with {payload_len} bytes")));
+                    return Err(SessionError::corrupt(
+                        &path,
+                        eoff + 32,
+                        format!("raw {width}x{height} frame with {payload_len} bytes"),
+                    ));
                 }
                 frames.push(FrameIndex {
                     camera,
@@ -200,7 +248,11 @@ impl FrameFile {
                 sum += payload_len as u64;
             }
             if sum != payload_total {
-                return Err(SessionError::corrupt(&path, off + 32, format!("payload total {payload_total} != sum of frames {sum}")));
+                return Err(SessionError::corrupt(
+                    &path,
+                    off + 32,
+                    format!("payload total {payload_total} != sum of frames {sum}"),
+                ));
             }
             let record_len = header_len as u64 + payload_total + TRAILER_LEN as u64;
             if remaining < record_len {
@@ -218,10 +270,14 @@ impl FrameFile {
             {
                 return Err(SessionError::corrupt(&path, toff, "bad frameset trailer"));
             }
-            if let Some(prev) = self.index.last() {
-                if pulse <= prev.pulse {
-                    return Err(SessionError::corrupt(&path, off + 8, format!("pulse {pulse} after pulse {}", prev.pulse)));
-                }
+            if let Some(prev) = self.index.last()
+                && pulse <= prev.pulse
+            {
+                return Err(SessionError::corrupt(
+                    &path,
+                    off + 8,
+                    format!("pulse {pulse} after pulse {}", prev.pulse),
+                ));
             }
             self.index.push(FrameSetIndex {
                 offset: off,
@@ -235,7 +291,12 @@ impl FrameFile {
         Ok(())
     }
 
-    fn read_frame(&self, f: &FrameIndex, scratch: &mut Vec<u8>, out: &mut Vec<u8>) -> Result<(), SessionError> {
+    fn read_frame(
+        &self,
+        f: &FrameIndex,
+        scratch: &mut Vec<u8>,
+        out: &mut Vec<u8>,
+    ) -> Result<(), SessionError> {
         scratch.resize(f.payload_len as usize, 0);
         self.file
             .read_exact_at(scratch, f.payload_offset)
@@ -244,7 +305,10 @@ impl FrameFile {
             return Err(SessionError::corrupt(
                 &self.path,
                 f.payload_offset,
-                format!("camera {} frame {} fails its checksum", f.camera, f.frame_counter),
+                format!(
+                    "camera {} frame {} fails its checksum",
+                    f.camera, f.frame_counter
+                ),
             ));
         }
         decode_frame(f.codec, f.width, f.height, scratch, out)
@@ -270,13 +334,28 @@ impl SessionReader {
             .and_then(|mut f| f.read_to_string(&mut text))
             .map_err(|e| SessionError::io(&mpath, e))?;
         let manifest: Manifest = serde_json::from_str(&text).map_err(|e| {
-            SessionError::invalid(&mpath, format!("line {} column {}: {e}", e.line(), e.column()))
+            SessionError::invalid(
+                &mpath,
+                format!("line {} column {}: {e}", e.line(), e.column()),
+            )
         })?;
         if manifest.format != FORMAT_NAME {
-            return Err(SessionError::invalid(&mpath, format!("format = \"{}\", expected \"{FORMAT_NAME}\"", manifest.format)));
+            return Err(SessionError::invalid(
+                &mpath,
+                format!(
+                    "format = \"{}\", expected \"{FORMAT_NAME}\"",
+                    manifest.format
+                ),
+            ));
         }
         if manifest.version != FORMAT_VERSION {
-            return Err(SessionError::invalid(&mpath, format!("version = {}, this voxcap reads {FORMAT_VERSION}", manifest.version)));
+            return Err(SessionError::invalid(
+                &mpath,
+                format!(
+                    "version = {}, this voxcap reads {FORMAT_VERSION}",
+                    manifest.version
+                ),
+            ));
         }
         let rig = manifest
             .rig
@@ -291,18 +370,30 @@ impl SessionReader {
                     return Err(SessionError::corrupt(
                         &frames.path,
                         fs.offset,
-                        format!("camera {} frame is {}x{}, its calibration is {}x{}", cam.id, f.width, f.height, cam.width(), cam.height()),
+                        format!(
+                            "camera {} frame is {}x{}, its calibration is {}x{}",
+                            cam.id,
+                            f.width,
+                            f.height,
+                            cam.width(),
+                            cam.height()
+                        ),
                     ));
                 }
             }
         }
-        if let Some(count) = manifest.framesets {
-            if frames.truncated.is_none() && count != frames.index.len() as u64 {
-                return Err(SessionError::invalid(
-                    &mpath,
-                    format!("framesets = {count}, but {} holds {}", FRAMES_FILE, frames.index.len()),
-                ));
-            }
+        if let Some(count) = manifest.framesets
+            && frames.truncated.is_none()
+            && count != frames.index.len() as u64
+        {
+            return Err(SessionError::invalid(
+                &mpath,
+                format!(
+                    "framesets = {count}, but {} holds {}",
+                    FRAMES_FILE,
+                    frames.index.len()
+                ),
+            ));
         }
         let masks = if manifest.masks {
             Some(FrameFile::open(dir.join(MASKS_FILE), n)?)
@@ -353,7 +444,13 @@ impl SessionReader {
 
     /// Decodes the frame of camera index `camera` in frameset `i` into `out`.
     /// Returns `Ok(false)` when that camera is missing from the frameset.
-    pub fn read_frame(&self, i: usize, camera: u16, scratch: &mut Vec<u8>, out: &mut Vec<u8>) -> Result<bool, SessionError> {
+    pub fn read_frame(
+        &self,
+        i: usize,
+        camera: u16,
+        scratch: &mut Vec<u8>,
+        out: &mut Vec<u8>,
+    ) -> Result<bool, SessionError> {
         let fs = &self.frames.index[i];
         match fs.frame_of(camera) {
             Some(f) => self.frames.read_frame(f, scratch, out).map(|_| true),
@@ -362,8 +459,16 @@ impl SessionReader {
     }
 
     /// Decodes the true silhouette of camera `camera` at the frameset with `pulse`.
-    pub fn read_mask(&self, pulse: u64, camera: u16, scratch: &mut Vec<u8>, out: &mut Vec<u8>) -> Result<bool, SessionError> {
-        let Some(m) = &self.masks else { return Ok(false) };
+    pub fn read_mask(
+        &self,
+        pulse: u64,
+        camera: u16,
+        scratch: &mut Vec<u8>,
+        out: &mut Vec<u8>,
+    ) -> Result<bool, SessionError> {
+        let Some(m) = &self.masks else {
+            return Ok(false);
+        };
         let Ok(k) = m.index.binary_search_by_key(&pulse, |f| f.pulse) else {
             return Ok(false);
         };
@@ -396,7 +501,11 @@ impl SessionReader {
                 // A cut-off last line is a truncated write, not corruption.
                 Err(_) if last && !complete => break,
                 Err(e) => {
-                    return Err(SessionError::corrupt(&path, offset, format!("line {}: {e}", i + 1)));
+                    return Err(SessionError::corrupt(
+                        &path,
+                        offset,
+                        format!("line {}: {e}", i + 1),
+                    ));
                 }
             }
             offset += line.len() as u64;

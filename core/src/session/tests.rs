@@ -23,7 +23,12 @@ fn rig(n: usize, w: u32, h: u32) -> Rig {
         cameras: (0..n)
             .map(|i| {
                 let a = i as f64;
-                Camera::look_at(format!("c{i}"), intr, DVec3::new(3000.0 * a.cos(), 3000.0 * a.sin(), 2000.0), DVec3::ZERO)
+                Camera::look_at(
+                    format!("c{i}"),
+                    intr,
+                    DVec3::new(3000.0 * a.cos(), 3000.0 * a.sin(), 2000.0),
+                    DVec3::ZERO,
+                )
             })
             .collect(),
     }
@@ -41,13 +46,18 @@ fn manifest(rig: &Rig, codec: Codec, truth: bool) -> Manifest {
         framesets: None,
         truth,
         masks: false,
-        source: Source { kind: "synthetic".into(), detail: serde_json::json!({"test": true}) },
+        source: Source {
+            kind: "synthetic".into(),
+            detail: serde_json::json!({"test": true}),
+        },
     }
 }
 
 fn image(seed: u64, w: u32, h: u32) -> Vec<u8> {
     let mut rng = crate::rng::Rng::new(seed);
-    (0..w * h).map(|i| ((i % w) as u8).wrapping_add((rng.next_u32() % 7) as u8)).collect()
+    (0..w * h)
+        .map(|i| ((i % w) as u8).wrapping_add((rng.next_u32() % 7) as u8))
+        .collect()
 }
 
 /// Writes `n` framesets of 3 cameras (camera 2 missing in frameset 2).
@@ -72,7 +82,11 @@ fn write_session(dir: &Path, codec: Codec, n: u64) -> Vec<Vec<Vec<u8>>> {
             })
             .collect();
         w.write_frameset(p + 1, p as i64 * 33_333, &frames).unwrap();
-        w.write_truth(&TruthRecord { pulse: p + 1, joints: JointPositions::default().translated(DVec3::splat(p as f64)) }).unwrap();
+        w.write_truth(&TruthRecord {
+            pulse: p + 1,
+            joints: JointPositions::default().translated(DVec3::splat(p as f64)),
+        })
+        .unwrap();
         all.push(imgs);
     }
     w.finish().unwrap();
@@ -105,7 +119,10 @@ fn round_trip_raw_and_png() {
         }
         let truth = r.read_truth().unwrap();
         assert_eq!(truth.len(), 4);
-        assert_eq!(truth[3].joints.get(crate::skeleton::Joint::Head), DVec3::splat(3.0));
+        assert_eq!(
+            truth[3].joints.get(crate::skeleton::Joint::Head),
+            DVec3::splat(3.0)
+        );
     }
 }
 
@@ -121,7 +138,9 @@ fn truncated_session_reads_back_to_last_complete_frameset() {
     ends.push(frames.len() as u64);
     drop(full);
     // Simulate a crash: the manifest still says "framesets": null.
-    let m = std::fs::read_to_string(s.join(MANIFEST_FILE)).unwrap().replace("\"framesets\": 5", "\"framesets\": null");
+    let m = std::fs::read_to_string(s.join(MANIFEST_FILE))
+        .unwrap()
+        .replace("\"framesets\": 5", "\"framesets\": null");
     std::fs::write(s.join(MANIFEST_FILE), m).unwrap();
     for cut in [16usize, 17, 60, 200, frames.len() / 2, frames.len() - 1] {
         std::fs::write(s.join(FRAMES_FILE), &frames[..cut]).unwrap();
@@ -161,9 +180,14 @@ fn corruption_is_reported_with_offset() {
     // A damaged header in the middle: an error at open, naming the record.
     frames[second + 9] ^= 0x01;
     std::fs::write(s.join(FRAMES_FILE), &frames).unwrap();
-    let e = SessionReader::open(&s).err().expect("corrupt header must fail");
+    let e = SessionReader::open(&s)
+        .err()
+        .expect("corrupt header must fail");
     let text = e.to_string();
-    assert!(text.contains("frames.vxs") && text.contains(&format!("byte {second}")), "{text}");
+    assert!(
+        text.contains("frames.vxs") && text.contains(&format!("byte {second}")),
+        "{text}"
+    );
 }
 
 #[test]
@@ -171,7 +195,9 @@ fn bad_manifest_names_the_line() {
     let dir = tempfile::tempdir().unwrap();
     let s = dir.path().join("s");
     write_session(&s, Codec::Raw, 1);
-    let m = std::fs::read_to_string(s.join(MANIFEST_FILE)).unwrap().replace("\"version\": 1", "\"version\": \"one\"");
+    let m = std::fs::read_to_string(s.join(MANIFEST_FILE))
+        .unwrap()
+        .replace("\"version\": 1", "\"version\": \"one\"");
     std::fs::write(s.join(MANIFEST_FILE), m).unwrap();
     let e = SessionReader::open(&s).err().unwrap().to_string();
     assert!(e.contains("session.json") && e.contains("line"), "{e}");

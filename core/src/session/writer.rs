@@ -54,7 +54,8 @@ impl FrameFile {
         header.extend_from_slice(FILE_MAGIC);
         header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         header.extend_from_slice(&0u32.to_le_bytes());
-        file.write_all(&header).map_err(|e| SessionError::io(&path, e))?;
+        file.write_all(&header)
+            .map_err(|e| SessionError::io(&path, e))?;
         Ok(Self {
             path,
             file,
@@ -74,7 +75,10 @@ impl FrameFile {
     ) -> Result<u64, SessionError> {
         let n = frames.len();
         if n > MAX_FRAMES_PER_SET {
-            return Err(SessionError::invalid(&self.path, format!("{n} frames in one frameset (max {MAX_FRAMES_PER_SET})")));
+            return Err(SessionError::invalid(
+                &self.path,
+                format!("{n} frames in one frameset (max {MAX_FRAMES_PER_SET})"),
+            ));
         }
         let header_len = FIXED_HEADER_LEN + ENTRY_LEN * n + 4;
         let r = &mut self.record;
@@ -83,14 +87,28 @@ impl FrameFile {
         let mut payload_total = 0u64;
         for (i, f) in frames.iter().enumerate() {
             let expect = f.width as usize * f.height as usize;
-            if f.pixels.len() != expect || f.width == 0 || f.height == 0 || f.width > 65535 || f.height > 65535 {
+            if f.pixels.len() != expect
+                || f.width == 0
+                || f.height == 0
+                || f.width > 65535
+                || f.height > 65535
+            {
                 return Err(SessionError::invalid(
                     &self.path,
-                    format!("camera {}: {} bytes for a {}x{} frame", f.camera, f.pixels.len(), f.width, f.height),
+                    format!(
+                        "camera {}: {} bytes for a {}x{} frame",
+                        f.camera,
+                        f.pixels.len(),
+                        f.width,
+                        f.height
+                    ),
                 ));
             }
             if frames[..i].iter().any(|o| o.camera == f.camera) {
-                return Err(SessionError::invalid(&self.path, format!("camera {} twice in frameset {pulse}", f.camera)));
+                return Err(SessionError::invalid(
+                    &self.path,
+                    format!("camera {} twice in frameset {pulse}", f.camera),
+                ));
             }
             let start = r.len();
             match codec {
@@ -171,7 +189,10 @@ impl SessionWriter {
                 .next()
                 .is_none();
             if !empty {
-                return Err(SessionError::invalid(dir, "session directory exists and is not empty"));
+                return Err(SessionError::invalid(
+                    dir,
+                    "session directory exists and is not empty",
+                ));
             }
         } else {
             std::fs::create_dir_all(dir).map_err(|e| SessionError::io(dir, e))?;
@@ -217,7 +238,10 @@ impl SessionWriter {
 
     fn check(&self) -> Result<(), SessionError> {
         if self.failed {
-            return Err(SessionError::invalid(&self.dir, "an earlier write failed: the session is closed to further writes"));
+            return Err(SessionError::invalid(
+                &self.dir,
+                "an earlier write failed: the session is closed to further writes",
+            ));
         }
         Ok(())
     }
@@ -232,7 +256,10 @@ impl SessionWriter {
         self.check()?;
         let n_cams = self.manifest.rig.cameras.len();
         if let Some(f) = frames.iter().find(|f| f.camera as usize >= n_cams) {
-            return Err(SessionError::invalid(&self.dir, format!("camera index {} but the rig has {n_cams}", f.camera)));
+            return Err(SessionError::invalid(
+                &self.dir,
+                format!("camera index {} but the rig has {n_cams}", f.camera),
+            ));
         }
         let mut flags = 0;
         if frames.len() == n_cams {
@@ -257,10 +284,18 @@ impl SessionWriter {
     }
 
     /// Appends the true silhouettes of a frameset (masks: 0 or 255 per pixel).
-    pub fn write_masks(&mut self, pulse: u64, t_us: i64, masks: &[FrameRef<'_>]) -> Result<(), SessionError> {
+    pub fn write_masks(
+        &mut self,
+        pulse: u64,
+        t_us: i64,
+        masks: &[FrameRef<'_>],
+    ) -> Result<(), SessionError> {
         self.check()?;
         let Some(m) = self.masks.as_mut() else {
-            return Err(SessionError::invalid(&self.dir, "the manifest says masks = false"));
+            return Err(SessionError::invalid(
+                &self.dir,
+                "the manifest says masks = false",
+            ));
         };
         match m.append(Codec::Png, pulse, t_us, 0, masks) {
             Ok(len) => {
@@ -279,7 +314,10 @@ impl SessionWriter {
         self.check()?;
         let path = self.dir.join(TRUTH_FILE);
         let Some(f) = self.truth.as_mut() else {
-            return Err(SessionError::invalid(&self.dir, "the manifest says truth = false"));
+            return Err(SessionError::invalid(
+                &self.dir,
+                "the manifest says truth = false",
+            ));
         };
         let mut line = serde_json::to_string(rec).expect("truth serializes");
         line.push('\n');
@@ -290,7 +328,11 @@ impl SessionWriter {
     }
 
     /// Appends a line to an auxiliary JSON-lines file (e.g. `triggers.jsonl`).
-    pub fn append_jsonl(&mut self, file: &str, value: &serde_json::Value) -> Result<(), SessionError> {
+    pub fn append_jsonl(
+        &mut self,
+        file: &str,
+        value: &serde_json::Value,
+    ) -> Result<(), SessionError> {
         let path = self.dir.join(file);
         let mut f = OpenOptions::new()
             .create(true)
@@ -299,7 +341,8 @@ impl SessionWriter {
             .map_err(|e| SessionError::io(&path, e))?;
         let mut line = serde_json::to_string(value).expect("json serializes");
         line.push('\n');
-        f.write_all(line.as_bytes()).map_err(|e| SessionError::io(&path, e))
+        f.write_all(line.as_bytes())
+            .map_err(|e| SessionError::io(&path, e))
     }
 
     /// Writes an auxiliary JSON file (e.g. `clock.json`), atomically.

@@ -6,7 +6,7 @@
 use super::Motion;
 use glam::{DQuat, DVec2, DVec3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
-use voxcap_core::skeleton::{BoneDirections, BoneLengths, Joint, JointPositions, JOINT_COUNT};
+use voxcap_core::skeleton::{BoneDirections, BoneLengths, JOINT_COUNT, Joint, JointPositions};
 
 pub const NAMES: [&str; 4] = ["tpose", "arms", "walk", "jacks"];
 
@@ -118,7 +118,8 @@ impl BodyPose {
         let f = DVec3::new(self.heading.cos(), self.heading.sin(), 0.0);
         let l = u.cross(f);
         let mut dirs = [DVec3::Z; JOINT_COUNT];
-        let set = |dirs: &mut [DVec3; JOINT_COUNT], j: Joint, d: DVec3| dirs[j.index()] = d.normalize();
+        let set =
+            |dirs: &mut [DVec3; JOINT_COUNT], j: Joint, d: DVec3| dirs[j.index()] = d.normalize();
         // Pelvis.
         set(&mut dirs, Joint::LHip, l);
         set(&mut dirs, Joint::RHip, -l);
@@ -202,7 +203,10 @@ fn window(t: f64, t0: f64, t1: f64) -> f64 {
 }
 
 fn tpose(t: f64) -> BodyPose {
-    let mut p = BodyPose::tpose(DVec2::new(10.0 * (0.7 * t).sin(), 8.0 * (0.5 * t).cos()), 0.0);
+    let mut p = BodyPose::tpose(
+        DVec2::new(10.0 * (0.7 * t).sin(), 8.0 * (0.5 * t).cos()),
+        0.0,
+    );
     for a in &mut p.arms {
         a.raise += 0.05 * (1.3 * t).sin();
     }
@@ -363,9 +367,17 @@ mod tests {
         assert!((lh.z - ls.z).abs() < 1e-6);
         assert!(p.get(Joint::RHand).y < -700.0);
         // Feet on the floor.
-        assert!((p.get(Joint::LFoot).z - FOOT_BALL_Z_MM).abs() < 1.0, "{}", p.get(Joint::LFoot).z);
+        assert!(
+            (p.get(Joint::LFoot).z - FOOT_BALL_Z_MM).abs() < 1.0,
+            "{}",
+            p.get(Joint::LFoot).z
+        );
         // Stature about 1.74 m (head centre + ~110 mm).
-        assert!((p.get(Joint::Head).z - 1630.0).abs() < 40.0, "{}", p.get(Joint::Head).z);
+        assert!(
+            (p.get(Joint::Head).z - 1630.0).abs() < 40.0,
+            "{}",
+            p.get(Joint::Head).z
+        );
         // Foot points forward.
         assert!(p.get(Joint::LFoot).x > p.get(Joint::LAnkle).x + 100.0);
     }

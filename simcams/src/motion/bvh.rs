@@ -185,7 +185,10 @@ impl Bvh {
                     return Err(t.err(format!("more than {MAX_JOINTS} joints")));
                 }
                 let name = if pending_end {
-                    format!("{}/end", parent.map(|p| joints[p].name.as_str()).unwrap_or(""))
+                    format!(
+                        "{}/end",
+                        parent.map(|p| joints[p].name.as_str()).unwrap_or("")
+                    )
                 } else {
                     name
                 };
@@ -254,7 +257,10 @@ impl Bvh {
             values.push(t.number()?);
         }
         if t.pos < t.toks.len() {
-            return Err(t.err(format!("{} values after the last frame", t.toks.len() - t.pos)));
+            return Err(t.err(format!(
+                "{} values after the last frame",
+                t.toks.len() - t.pos
+            )));
         }
         Ok(Bvh {
             joints,
@@ -317,7 +323,11 @@ impl Bvh {
     /// Rotation matrix of the world (Z-up) from the file (Y-up) frame.
     pub fn z_up_from_y_up() -> DMat3 {
         // (x, y, z)_bvh -> (x, -z, y)_world: right-handed, Y up becomes Z up.
-        DMat3::from_cols(DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.0, 0.0, 1.0), DVec3::new(0.0, -1.0, 0.0))
+        DMat3::from_cols(
+            DVec3::new(1.0, 0.0, 0.0),
+            DVec3::new(0.0, 0.0, 1.0),
+            DVec3::new(0.0, -1.0, 0.0),
+        )
     }
 }
 
@@ -336,7 +346,11 @@ mod tests {
         assert!((p0[2] - DVec3::new(0.0, 0.0, 0.0)).length() < 1e-9);
         // Frame 1: root rotated 90° about Z: the leg points along +X.
         let p1 = b.forward_kinematics(&b.local_pose(1));
-        assert!((p1[1] - DVec3::new(11.0, 20.0, 0.0)).length() < 1e-9, "{}", p1[1]);
+        assert!(
+            (p1[1] - DVec3::new(11.0, 20.0, 0.0)).length() < 1e-9,
+            "{}",
+            p1[1]
+        );
         assert!((p1[2] - DVec3::new(21.0, 20.0, 0.0)).length() < 1e-9);
     }
 

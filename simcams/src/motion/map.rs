@@ -19,7 +19,7 @@ use super::bvh::Bvh;
 use glam::DVec3;
 use serde::Deserialize;
 use std::collections::BTreeMap;
-use voxcap_core::skeleton::{Joint, JointPositions, JOINT_COUNT};
+use voxcap_core::skeleton::{JOINT_COUNT, Joint, JointPositions};
 
 /// Where one of our joints is in the BVH.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -155,19 +155,26 @@ fn find(b: &Bvh, name: &str) -> Option<usize> {
         }
         let want = alt.to_ascii_lowercase();
         let found = b.joints.iter().position(|j| {
-            let n = j.name.rsplit(':').next().unwrap_or(&j.name).to_ascii_lowercase();
+            let n = j
+                .name
+                .rsplit(':')
+                .next()
+                .unwrap_or(&j.name)
+                .to_ascii_lowercase();
             n == want
         });
         if found.is_some() {
             return found;
         }
         // "X/end" where X's end site is nested under a namespaced name.
-        if let Some(base) = alt.strip_suffix("/end") {
-            if let Some(p) = find(b, base) {
-                if let Some(e) = b.joints.iter().position(|j| j.is_end_site && j.parent == Some(p)) {
-                    return Some(e);
-                }
-            }
+        if let Some(base) = alt.strip_suffix("/end")
+            && let Some(p) = find(b, base)
+            && let Some(e) = b
+                .joints
+                .iter()
+                .position(|j| j.is_end_site && j.parent == Some(p))
+        {
+            return Some(e);
         }
     }
     None
@@ -182,10 +189,13 @@ struct MapFile {
 
 impl JointMap {
     pub fn builtin(name: &str) -> Option<JointMap> {
-        BUILTIN.iter().find(|(n, _)| *n == name).map(|(n, table)| JointMap {
-            name: n.to_string(),
-            sources: table.iter().map(|(_, s)| parse_source(s)).collect(),
-        })
+        BUILTIN
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(n, table)| JointMap {
+                name: n.to_string(),
+                sources: table.iter().map(|(_, s)| parse_source(s)).collect(),
+            })
     }
 
     /// The first built-in map that resolves against `b`.
@@ -199,8 +209,7 @@ impl JointMap {
     /// Reads a TOML map file (see the module docs).
     pub fn from_toml(path: &std::path::Path) -> Result<JointMap, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let raw: MapFile =
-            voxcap_core::diag::from_toml(path, &text).map_err(|e| e.to_string())?;
+        let raw: MapFile = voxcap_core::diag::from_toml(path, &text).map_err(|e| e.to_string())?;
         let mut sources = Vec::new();
         for j in Joint::ALL {
             let s = raw
@@ -213,7 +222,10 @@ impl JointMap {
             let hint = voxcap_core::diag::did_you_mean(k, Joint::NAMES)
                 .map(|s| format!(" (did you mean `{s}`?)"))
                 .unwrap_or_default();
-            return Err(format!("{}: joints.{k}: not one of the 18 joints{hint}", path.display()));
+            return Err(format!(
+                "{}: joints.{k}: not one of the 18 joints{hint}",
+                path.display()
+            ));
         }
         Ok(JointMap {
             name: raw.name.unwrap_or_else(|| path.display().to_string()),
@@ -222,7 +234,10 @@ impl JointMap {
     }
 
     pub fn resolve(&self, b: &Bvh) -> Result<ResolvedMap, String> {
-        let need = |n: &str| find(b, n).ok_or_else(|| format!("joint map \"{}\": no BVH joint named \"{n}\"", self.name));
+        let need = |n: &str| {
+            find(b, n)
+                .ok_or_else(|| format!("joint map \"{}\": no BVH joint named \"{n}\"", self.name))
+        };
         let mut terms = Vec::with_capacity(JOINT_COUNT);
         for s in &self.sources {
             terms.push(match s {

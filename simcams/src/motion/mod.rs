@@ -87,7 +87,12 @@ pub fn load_bvh(path: &Path, rate_hz: f64, opts: &BvhOptions) -> Result<BvhImpor
     import_bvh(&b, &file, rate_hz, opts)
 }
 
-pub fn import_bvh(b: &Bvh, file: &str, rate_hz: f64, opts: &BvhOptions) -> Result<BvhImport, MotionError> {
+pub fn import_bvh(
+    b: &Bvh,
+    file: &str,
+    rate_hz: f64,
+    opts: &BvhOptions,
+) -> Result<BvhImport, MotionError> {
     if b.frame_count == 0 {
         return Err(MotionError::Map {
             file: file.into(),
@@ -100,7 +105,11 @@ pub fn import_bvh(b: &Bvh, file: &str, rate_hz: f64, opts: &BvhOptions) -> Resul
             file: file.into(),
             message: format!(
                 "no built-in joint map fits this skeleton (tried {}); give a map file",
-                map::BUILTIN.iter().map(|m| m.0).collect::<Vec<_>>().join(", ")
+                map::BUILTIN
+                    .iter()
+                    .map(|m| m.0)
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         })?,
     };
@@ -109,7 +118,11 @@ pub fn import_bvh(b: &Bvh, file: &str, rate_hz: f64, opts: &BvhOptions) -> Resul
         message,
     })?;
     // Rest pose (all channels zero) for the leg length.
-    let rest_local: Vec<(DQuat, DVec3)> = b.joints.iter().map(|j| (DQuat::IDENTITY, j.offset)).collect();
+    let rest_local: Vec<(DQuat, DVec3)> = b
+        .joints
+        .iter()
+        .map(|j| (DQuat::IDENTITY, j.offset))
+        .collect();
     let rest = resolved.eval(&b.forward_kinematics(&rest_local));
     let leg = (rest.get(Joint::LHip) - rest.get(Joint::LKnee)).length()
         + (rest.get(Joint::LKnee) - rest.get(Joint::LAnkle)).length();
@@ -120,7 +133,11 @@ pub fn import_bvh(b: &Bvh, file: &str, rate_hz: f64, opts: &BvhOptions) -> Resul
         });
     }
     let unit = opts.unit_mm.unwrap_or_else(|| guess_unit_mm(leg));
-    let axes = if opts.z_up { glam::DMat3::IDENTITY } else { Bvh::z_up_from_y_up() };
+    let axes = if opts.z_up {
+        glam::DMat3::IDENTITY
+    } else {
+        Bvh::z_up_from_y_up()
+    };
 
     let duration = (b.frame_count - 1) as f64 * b.frame_time_s;
     let n_out = (duration * rate_hz + 1e-3).floor() as usize + 1;
@@ -176,7 +193,9 @@ pub fn import_bvh(b: &Bvh, file: &str, rate_hz: f64, opts: &BvhOptions) -> Resul
 /// Loads a motion named on the command line: `builtin:NAME` or a BVH path.
 pub fn load(spec: &str, rate_hz: f64, seconds: f64) -> Result<Motion, MotionError> {
     if let Some(name) = spec.strip_prefix("builtin:") {
-        builtin::generate(name, rate_hz, seconds).ok_or_else(|| MotionError::UnknownBuiltin { name: name.to_string() })
+        builtin::generate(name, rate_hz, seconds).ok_or_else(|| MotionError::UnknownBuiltin {
+            name: name.to_string(),
+        })
     } else {
         Ok(load_bvh(Path::new(spec), rate_hz, &BvhOptions::default())?.motion)
     }

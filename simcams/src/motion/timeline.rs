@@ -3,8 +3,8 @@
 //! a take, and so a tracker can initialise), then the motion — placed on the
 //! floor and inside the capture volume.
 
-use super::builtin::{BodyPose, FOOT_BALL_Z_MM};
 use super::Motion;
+use super::builtin::{BodyPose, FOOT_BALL_Z_MM};
 use glam::{DVec2, DVec3};
 use voxcap_core::config::Volume;
 use voxcap_core::skeleton::{BoneDirections, Joint, JointPositions};
@@ -45,7 +45,11 @@ fn smooth(x: f64) -> f64 {
 }
 
 /// The person frames of a session: T-pose, blend, motion, `n` in all.
-pub fn person_frames(motion: &Motion, volume: &Volume, n: usize) -> Result<(Vec<JointPositions>, Placement), String> {
+pub fn person_frames(
+    motion: &Motion,
+    volume: &Volume,
+    n: usize,
+) -> Result<(Vec<JointPositions>, Placement), String> {
     if motion.frames.is_empty() {
         return Err(format!("motion {} has no frames", motion.name));
     }
@@ -67,7 +71,8 @@ pub fn person_frames(motion: &Motion, volume: &Volume, n: usize) -> Result<(Vec<
     // 2. T-pose where the motion starts, facing its way.
     let first = frames[0];
     let r0 = first.get(Joint::Root);
-    let t = BodyPose::tpose(DVec2::new(r0.x, r0.y), heading_of(&first)).to_positions(&motion.lengths);
+    let t =
+        BodyPose::tpose(DVec2::new(r0.x, r0.y), heading_of(&first)).to_positions(&motion.lengths);
     let hold = (TPOSE_HOLD_S * rate).round() as usize;
     let blend = (TPOSE_BLEND_S * rate).round() as usize;
     let td = BoneDirections::from_positions(&t);
@@ -111,7 +116,9 @@ pub fn person_frames(motion: &Motion, volume: &Volume, n: usize) -> Result<(Vec<
         seq.iter()
             .map(|p| {
                 let root = p.get(Joint::Root);
-                let root_new = c + rot(DVec3::new(root.x - c.x, root.y - c.y, 0.0)) * s + DVec3::new(0.0, 0.0, root.z - c.z);
+                let root_new = c
+                    + rot(DVec3::new(root.x - c.x, root.y - c.y, 0.0)) * s
+                    + DVec3::new(0.0, 0.0, root.z - c.z);
                 let mut out = JointPositions::default();
                 for j in Joint::ALL {
                     out.set(j, root_new + rot(p.get(j) - root));
@@ -165,7 +172,11 @@ pub fn person_frames(motion: &Motion, volume: &Volume, n: usize) -> Result<(Vec<
     let mut placed = place(angle, s.min(1.0));
     let (lo, hi) = extent(&placed);
     let centre = volume.centre_mm();
-    let shift = DVec3::new(centre.x - (lo[0] + hi[0]) / 2.0, centre.y - (lo[1] + hi[1]) / 2.0, 0.0);
+    let shift = DVec3::new(
+        centre.x - (lo[0] + hi[0]) / 2.0,
+        centre.y - (lo[1] + hi[1]) / 2.0,
+        0.0,
+    );
     for p in &mut placed {
         *p = p.translated(shift);
     }

@@ -16,7 +16,9 @@ fn value_noise(seed: u64, x: f64, y: f64, cell: f64) -> f64 {
     let (gx, gy) = (x / cell, y / cell);
     let (ix, iy) = (gx.floor(), gy.floor());
     let (fx, fy) = (gx - ix, gy - iy);
-    let h = |a: f64, b: f64| (mix(&[seed, a as i64 as u64, b as i64 as u64]) >> 11) as f64 / (1u64 << 53) as f64;
+    let h = |a: f64, b: f64| {
+        (mix(&[seed, a as i64 as u64, b as i64 as u64]) >> 11) as f64 / (1u64 << 53) as f64
+    };
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy) = (s(fx), s(fy));
     let top = h(ix, iy) * (1.0 - sx) + h(ix + 1.0, iy) * sx;
@@ -25,7 +27,12 @@ fn value_noise(seed: u64, x: f64, y: f64, cell: f64) -> f64 {
 }
 
 /// Renders the empty room for a camera; also returns each pixel's floor point.
-pub fn render_room(cam: &Camera, rays: &[[f32; 2]], seed: u64, index: u64) -> (Vec<u8>, Vec<[f32; 2]>) {
+pub fn render_room(
+    cam: &Camera,
+    rays: &[[f32; 2]],
+    seed: u64,
+    index: u64,
+) -> (Vec<u8>, Vec<[f32; 2]>) {
     let (w, h) = (cam.width() as usize, cam.height() as usize);
     let wfc = cam.world_from_camera();
     let eye = wfc.translation;
@@ -40,7 +47,9 @@ pub fn render_room(cam: &Camera, rays: &[[f32; 2]], seed: u64, index: u64) -> (V
                 bg[i] = 0;
                 continue;
             }
-            let d = wfc.transform_vector(DVec3::new(xn as f64, yn as f64, 1.0)).normalize();
+            let d = wfc
+                .transform_vector(DVec3::new(xn as f64, yn as f64, 1.0))
+                .normalize();
             // Nearest exit through the room's faces.
             let mut t_best = f64::INFINITY;
             let mut face = 0;
@@ -71,18 +80,28 @@ pub fn render_room(cam: &Camera, rays: &[[f32; 2]], seed: u64, index: u64) -> (V
                     let gx = (p.x + 10_000.0).rem_euclid(600.0);
                     let gy = (p.y + 10_000.0).rem_euclid(600.0);
                     let grout = gx < 12.0 || gy < 12.0;
-                    let tile = mix(&[seed, ((p.x + 10_000.0) / 600.0) as u64, ((p.y + 10_000.0) / 600.0) as u64, 5]) % 9;
+                    let tile = mix(&[
+                        seed,
+                        ((p.x + 10_000.0) / 600.0) as u64,
+                        ((p.y + 10_000.0) / 600.0) as u64,
+                        5,
+                    ]) % 9;
                     let base = 50.0 + tile as f64 * 1.5 + 14.0 * value_noise(seed, p.x, p.y, 90.0);
                     if grout { base - 14.0 } else { base }
                 }
                 1 => 70.0 + 10.0 * value_noise(seed ^ 3, p.x, p.y, 400.0),
                 _ => {
                     let along = if face == 2 { p.y } else { p.x };
-                    let mut val = 34.0 + 18.0 * value_noise(seed ^ 7, along, p.z, 250.0) + 6.0 * value_noise(seed ^ 9, along, p.z, 40.0);
+                    let mut val = 34.0
+                        + 18.0 * value_noise(seed ^ 7, along, p.z, 250.0)
+                        + 6.0 * value_noise(seed ^ 9, along, p.z, 40.0);
                     // Skirting board and a few darker panels.
                     if p.z < 120.0 {
                         val = 26.0;
-                    } else if ((along + 10_000.0) / 1100.0) as i64 % 3 == 0 && p.z > 900.0 && p.z < 1900.0 {
+                    } else if ((along + 10_000.0) / 1100.0) as i64 % 3 == 0
+                        && p.z > 900.0
+                        && p.z < 1900.0
+                    {
                         val -= 9.0;
                     }
                     val
@@ -127,12 +146,14 @@ impl ShadowMap {
         if parts.is_empty() || light.z <= 0.05 {
             return;
         }
-        let slide = |p: Vec3| Vec2::new(p.x - light.x / light.z * p.z, p.y - light.y / light.z * p.z);
+        let slide =
+            |p: Vec3| Vec2::new(p.x - light.x / light.z * p.z, p.y - light.y / light.z * p.z);
         let mut lo = Vec2::splat(f32::MAX);
         let mut hi = Vec2::splat(f32::MIN);
         for p in parts {
             let c = slide(p.bound_centre);
-            let r = p.bound_radius * (1.0 + (light.x * light.x + light.y * light.y).sqrt() / light.z);
+            let r =
+                p.bound_radius * (1.0 + (light.x * light.x + light.y * light.y).sqrt() / light.z);
             lo = lo.min(c - Vec2::splat(r));
             hi = hi.max(c + Vec2::splat(r));
         }

@@ -142,9 +142,19 @@ pub fn body_parts(p: &JointPositions, s: &BodyShape, out: &mut Vec<Part>) {
     // Flatten the taper of the depth: cone() scales both axes by rb/ra.
     let chest_c = root + spine * 0.72;
     let (cx, cy, cz) = frame(up, shoulder_left);
-    out.push(ellipsoid(chest_c, (cx, cy, cz), [s.chest[0] * 1.02, s.chest[1] * 1.05, spine.length() * 0.3], SHIRT));
+    out.push(ellipsoid(
+        chest_c,
+        (cx, cy, cz),
+        [s.chest[0] * 1.02, s.chest[1] * 1.05, spine.length() * 0.3],
+        SHIRT,
+    ));
     let (px, py, pz) = frame(up, left);
-    out.push(ellipsoid(root + up * 10.0, (px, py, pz), [s.waist[0] * 1.12, s.waist[1] * 1.1, 120.0], TROUSERS));
+    out.push(ellipsoid(
+        root + up * 10.0,
+        (px, py, pz),
+        [s.waist[0] * 1.12, s.waist[1] * 1.1, 120.0],
+        TROUSERS,
+    ));
     // Shoulders.
     for sh in [Joint::LShoulder, Joint::RShoulder] {
         out.push(sphere(j(sh), s.upper_arm_r[0] * 1.15, SHIRT));
@@ -152,25 +162,56 @@ pub fn body_parts(p: &JointPositions, s: &BodyShape, out: &mut Vec<Part>) {
     // Neck and head.
     let neck = j(Joint::Neck);
     let head = j(Joint::Head);
-    out.push(cone(breast - up * 20.0, neck, fwd, [s.neck_r[0], s.neck_r[0] * 0.95], s.neck_r[1], SKIN));
+    out.push(cone(
+        breast - up * 20.0,
+        neck,
+        fwd,
+        [s.neck_r[0], s.neck_r[0] * 0.95],
+        s.neck_r[1],
+        SKIN,
+    ));
     let head_up = (head - neck).normalize_or(up);
     let (hx, hy, hz) = frame(head_up, shoulder_left);
     out.push(ellipsoid(head, (hx, hy, hz), s.head, SKIN));
     // Hair: a cap over the top and back of the head.
-    out.push(ellipsoid(head + hz * 14.0 - hy * 10.0, (hx, hy, hz), [s.head[0] * 1.03, s.head[1] * 1.0, s.head[2] * 0.9], HAIR));
+    out.push(ellipsoid(
+        head + hz * 14.0 - hy * 10.0,
+        (hx, hy, hz),
+        [s.head[0] * 1.03, s.head[1] * 1.0, s.head[2] * 0.9],
+        HAIR,
+    ));
     // Arms.
     for (sh, el, wr) in [
         (Joint::LShoulder, Joint::LElbow, Joint::LHand),
         (Joint::RShoulder, Joint::RElbow, Joint::RHand),
     ] {
         let (a, b, c) = (j(sh), j(el), j(wr));
-        out.push(cone(a, b, fwd, [s.upper_arm_r[0], s.upper_arm_r[0]], s.upper_arm_r[1], SHIRT));
+        out.push(cone(
+            a,
+            b,
+            fwd,
+            [s.upper_arm_r[0], s.upper_arm_r[0]],
+            s.upper_arm_r[1],
+            SHIRT,
+        ));
         out.push(sphere(b, s.upper_arm_r[1], SKIN));
-        out.push(cone(b, c, fwd, [s.forearm_r[0], s.forearm_r[0] * 0.9], s.forearm_r[1], SKIN));
+        out.push(cone(
+            b,
+            c,
+            fwd,
+            [s.forearm_r[0], s.forearm_r[0] * 0.9],
+            s.forearm_r[1],
+            SKIN,
+        ));
         out.push(sphere(c, s.forearm_r[1], SKIN));
         let dir = (c - b).normalize_or(-up);
         let (hx, hy, hz) = frame(dir, fwd);
-        out.push(ellipsoid(c + dir * (s.hand[0] * 0.85), (hy, hx, hz), [s.hand[1], s.hand[2], s.hand[0]], SKIN));
+        out.push(ellipsoid(
+            c + dir * (s.hand[0] * 0.85),
+            (hy, hx, hz),
+            [s.hand[1], s.hand[2], s.hand[0]],
+            SKIN,
+        ));
     }
     // Legs.
     for (hp, kn, an, ft) in [
@@ -179,9 +220,23 @@ pub fn body_parts(p: &JointPositions, s: &BodyShape, out: &mut Vec<Part>) {
     ] {
         let (a, b, c, d) = (j(hp), j(kn), j(an), j(ft));
         out.push(sphere(a, s.thigh_r[0] * 0.95, TROUSERS));
-        out.push(cone(a, b, fwd, [s.thigh_r[0], s.thigh_r[0] * 0.95], s.thigh_r[1], TROUSERS));
+        out.push(cone(
+            a,
+            b,
+            fwd,
+            [s.thigh_r[0], s.thigh_r[0] * 0.95],
+            s.thigh_r[1],
+            TROUSERS,
+        ));
         out.push(sphere(b, s.thigh_r[1], TROUSERS));
-        out.push(cone(b, c, fwd, [s.shank_r[0], s.shank_r[0] * 0.95], s.shank_r[1], TROUSERS));
+        out.push(cone(
+            b,
+            c,
+            fwd,
+            [s.shank_r[0], s.shank_r[0] * 0.95],
+            s.shank_r[1],
+            TROUSERS,
+        ));
         out.push(sphere(c, s.shank_r[1], SHOES));
         // Foot: from the heel behind the ankle to past the ball, sole near the floor.
         let along = d - c;
@@ -191,6 +246,11 @@ pub fn body_parts(p: &JointPositions, s: &BodyShape, out: &mut Vec<Part>) {
         let mid = (heel + toe) * 0.5;
         let axis = (toe - heel).normalize_or(flat);
         let (fx, fy, fz) = frame(axis, Vec3::Z.cross(axis));
-        out.push(ellipsoid(mid, (fx, fy, fz), [s.foot[1], s.foot[2], (toe - heel).length() * 0.5], SHOES));
+        out.push(ellipsoid(
+            mid,
+            (fx, fy, fz),
+            [s.foot[1], s.foot[2], (toe - heel).length() * 0.5],
+            SHOES,
+        ));
     }
 }

@@ -15,7 +15,7 @@ use body::{BodyShape, Part, Shape};
 use glam::{DVec2, Mat3, Vec3};
 use voxcap_core::geometry::Camera;
 use voxcap_core::rig::Rig;
-use voxcap_core::rng::{mix, Rng};
+use voxcap_core::rng::{Rng, mix};
 use voxcap_core::skeleton::JointPositions;
 
 /// Renderer settings.
@@ -94,7 +94,7 @@ pub struct Renderer {
 
 impl Renderer {
     pub fn new(rig: &Rig, settings: RenderSettings) -> Self {
-        let mut rng = Rng::new(mix(&[settings.seed, 0x4E01_5E]));
+        let mut rng = Rng::new(mix(&[settings.seed, 0x004E_015E]));
         let noise: Vec<i8> = (0..NOISE_LEN + 4096)
             .map(|_| {
                 let v = rng.normal() as f32 * settings.noise_sigma + (rng.next_f64() as f32 - 0.5);
