@@ -7,6 +7,9 @@
 //! range its GM(1,1) grey prediction gives. See `docs/architecture.md` for
 //! how the stages fit together.
 
+pub mod carve;
 pub mod info;
+pub mod reconstruct;
+pub mod silhouette;
 
 pub use voxcap_core as core;

@@ -32,6 +32,21 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Carve one frameset of a session into a PLY point cloud of surface voxels.
+    Carve {
+        session: PathBuf,
+        /// Frameset index (0-based, as `voxcap info` counts them).
+        #[arg(long)]
+        frame: usize,
+        /// Voxel size, mm (default: the config's).
+        #[arg(long)]
+        voxel_mm: Option<f64>,
+        /// Silhouette and carving settings (default: the embedded config; the rig is the session's).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -63,6 +78,80 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             print!("{}", cfg.summary());
             println!("ok");
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Carve {
+            session,
+            frame,
+            voxel_mm,
+            config,
+            out,
+        } => {
+            let cfg = match &config {
+                Some(p) => Config::load(p)?,
+                None => Config::embedded(),
+            };
+            let r = voxcap_core::session::SessionReader::open(&session)?;
+            anyhow::ensure!(
+                frame < r.len(),
+                "--frame {frame}: the session has framesets 0..{}",
+                r.len()
+            );
+            let mut volume = cfg.volume;
+            if let Some(v) = voxel_mm {
+                volume = voxcap_core::config::Volume::validate(
+                    &voxcap_core::config::RawVolume {
+                        min_mm: volume.min_mm.to_array(),
+                        max_mm: volume.max_mm.to_array(),
+                        voxel_mm: v,
+                    },
+                    std::path::Path::new("--voxel-mm"),
+                )?;
+            }
+            let bg = voxcap::reconstruct::background_from_session(&r, &cfg.raw.silhouette)?;
+            let mut rec = voxcap::reconstruct::Reconstructor::new(
+                r.rig(),
+                &volume,
+                &cfg.raw.silhouette,
+                &cfg.raw.carve,
+                bg,
+            )?;
+            let n = r.rig().cameras.len();
+            let (mut scratch, mut bufs) = (Vec::new(), vec![Vec::new(); n]);
+            let mut present = vec![false; n];
+            for (c, b) in bufs.iter_mut().enumerate() {
+                present[c] = r.read_frame(frame, c as u16, &mut scratch, b)?;
+            }
+            let frames: Vec<Option<&[u8]>> = bufs
+                .iter()
+                .zip(&present)
+                .map(|(b, p)| p.then_some(b.as_slice()))
+                .collect();
+            rec.process(&frames)?;
+            let hull = &rec.hull;
+            anyhow::ensure!(
+                hull.surface_count() > 0,
+                "frameset {frame}: the hull is empty (no foreground in some camera; is the person in view?)"
+            );
+            let pulse = r.frameset(frame).pulse;
+            voxcap::carve::ply::write_ply(
+                &out,
+                &hull.surface_mm,
+                &format!(
+                    "voxcap surface voxels, {} pulse {pulse}, {} mm voxels",
+                    session.display(),
+                    volume.voxel_mm
+                ),
+            )?;
+            println!(
+                "wrote {}: {} surface voxels ({} occupied) at {} mm; silhouettes {:.1} ms, carve {:.1} ms",
+                out.display(),
+                hull.surface_count(),
+                hull.occupied,
+                volume.voxel_mm,
+                rec.timing.silhouette_ms,
+                rec.timing.carve_ms
+            );
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Info { session, json } => {

@@ -424,19 +424,43 @@ pub struct CarveConfig {
     /// Keep a voxel that falls outside at most this many silhouettes (survives a bad mask).
     #[serde(default)]
     pub tolerate_misses: u32,
+    /// `footprint` (a camera keeps a voxel when its projected cube touches
+    /// the silhouette: the hull contains the body) or `centre` (the voxel's
+    /// centre must fall in the silhouette: the classic, thinner hull).
+    #[serde(default)]
+    pub rule: CarveRuleConfig,
+    /// Footprint rule: pixels of slack around the projected cube (a pixel is
+    /// foreground when the body covers its centre, so the silhouette's rim
+    /// needs about half a pixel for the hull to contain the body).
+    #[serde(default = "default_margin")]
+    pub margin_px: f32,
     /// Edge of the coarsest cells, in voxels (a power of two: 32 → 160 mm at 5 mm).
     #[serde(default = "default_top_cell")]
     pub top_cell_voxels: u32,
+}
+
+fn default_margin() -> f32 {
+    0.5
 }
 
 fn default_top_cell() -> u32 {
     32
 }
 
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CarveRuleConfig {
+    #[default]
+    Footprint,
+    Centre,
+}
+
 impl Default for CarveConfig {
     fn default() -> Self {
         Self {
             tolerate_misses: 0,
+            rule: CarveRuleConfig::default(),
+            margin_px: default_margin(),
             top_cell_voxels: default_top_cell(),
         }
     }

@@ -1,0 +1,982 @@
+//! Visual-hull carving: silhouettes in, the surface voxels of the person out.
+//!
+//! A voxel is occupied when its centre falls inside the silhouette of every
+//! camera that delivered a frame, except at most `k` (`carve.tolerate_misses`);
+//! a camera that cannot see a point (outside its image, behind it) does not
+//! carve it. The carver reaches exactly that set coarse to fine: cells of
+//! `top_cell_voxels`³ are tested against each silhouette through a pixel
+//! rectangle that provably holds the pixels of all their voxel centres, with
+//! an O(1) integral-image count — no foreground in it: the camera rejects
+//! the whole cell; all foreground: the camera accepts it and its children
+//! never test that camera again; otherwise the cell splits in eight. Testing
+//! stops at the first camera that rejects. [`reference::carve_dense`] does
+//! the same per voxel per camera, for tests.
+//!
+//! Output: a [`Hull`] — an occupancy bitset over the hull's bounding box, the
+//! surface voxels (occupied with an empty 6-neighbour, as the paper keeps)
+//! in mm, and a block index for fast spatial queries by the tracker.
+
+pub mod ply;
+pub mod projection;
+pub mod reference;
+
+use crate::silhouette::{Coverage, Silhouette};
+use glam::{DVec3, Vec3};
+use projection::{CamProjector, F32_SLACK_PX};
+use voxcap_core::config::Volume;
+use voxcap_core::geometry::Camera;
+
+/// The voxel grid of a capture volume.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grid {
+    pub min_mm: DVec3,
+    pub voxel_mm: f64,
+    pub dims: [usize; 3],
+}
+
+impl Grid {
+    pub fn new(volume: &Volume) -> Self {
+        Self {
+            min_mm: volume.min_mm,
+            voxel_mm: volume.voxel_mm,
+            dims: volume.dims(),
+        }
+    }
+
+    /// Centre of voxel (i, j, k), mm.
+    #[inline]
+    pub fn centre(&self, i: usize, j: usize, k: usize) -> DVec3 {
+        self.min_mm + DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * self.voxel_mm
+    }
+
+    /// The voxel containing a point, if inside the grid.
+    pub fn voxel_of(&self, p: DVec3) -> Option<[usize; 3]> {
+        let q = (p - self.min_mm) / self.voxel_mm;
+        if q.min_element() < 0.0 {
+            return None;
+        }
+        let v = [q.x as usize, q.y as usize, q.z as usize];
+        (v[0] < self.dims[0] && v[1] < self.dims[1] && v[2] < self.dims[2]).then_some(v)
+    }
+
+    pub fn voxel_count(&self) -> u64 {
+        self.dims.iter().map(|d| *d as u64).product()
+    }
+}
+
+/// Errors of the carving stage's inputs.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CarveError {
+    #[error("{given} silhouettes for a rig of {cameras} cameras")]
+    CameraCount { given: usize, cameras: usize },
+    #[error("camera {camera} ({id}): silhouette is {got_w}x{got_h}, the camera is {w}x{h}")]
+    MaskSize {
+        camera: usize,
+        id: String,
+        got_w: usize,
+        got_h: usize,
+        w: usize,
+        h: usize,
+    },
+    #[error("no camera delivered a frame")]
+    NoCameras,
+    #[error("camera {camera} ({id}) does not see any part of the capture volume")]
+    BlindCamera { camera: usize, id: String },
+    #[error("top cell of {0} voxels: expected a power of two from 2 to 64")]
+    TopCell(usize),
+    #[error("at most 64 cameras are supported, the rig has {0}")]
+    TooManyCameras(usize),
+}
+
+/// Counters of one carve (how much work the hierarchy saved).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CarveStats {
+    pub cells_tested: u64,
+    pub rect_tests: u64,
+    pub point_tests: u64,
+}
+
+impl std::ops::AddAssign for CarveStats {
+    fn add_assign(&mut self, o: Self) {
+        self.cells_tested += o.cells_tested;
+        self.rect_tests += o.rect_tests;
+        self.point_tests += o.point_tests;
+    }
+}
+
+/// Local occupancy of one top cell: `t × t` rows of `t ≤ 64` bits.
+#[derive(Clone, Default)]
+struct LocalCube {
+    rows: Vec<u64>,
+    any: bool,
+}
+
+/// The carver for one rig and volume.
+pub struct Carver {
+    pub grid: Grid,
+    projectors: Vec<CamProjector>,
+    ids: Vec<String>,
+    top: usize,
+    tolerate: u32,
+    rule: CarveRule,
+    top_cells: Vec<[usize; 3]>,
+    cubes: Vec<LocalCube>,
+}
+
+/// The result of a carve, reused from frame to frame.
+#[derive(Clone, Debug, Default)]
+pub struct Hull {
+    pub grid: Option<Grid>,
+    /// Voxel index of the bitset's first voxel (x a multiple of 64).
+    pub origin: [usize; 3],
+    /// Voxels covered along y and z; words per row along x.
+    pub ny: usize,
+    pub nz: usize,
+    pub words: usize,
+    occ: Vec<u64>,
+    surf: Vec<u64>,
+    /// Surface voxel centres, mm, sorted by block.
+    pub surface_mm: Vec<Vec3>,
+    /// Surface voxel grid indices, same order.
+    pub surface_idx: Vec<[u16; 3]>,
+    pub occupied: u64,
+    pub stats: CarveStats,
+    /// Block index over the bitset box: `BLOCK`³ voxels per block, CSR offsets.
+    block_dims: [usize; 3],
+    block_start: Vec<u32>,
+}
+
+/// Edge of a block of the spatial index, voxels.
+pub const BLOCK: usize = 8;
+
+/// When a camera keeps a voxel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CarveRule {
+    /// The classic visual hull: the voxel's centre falls in a foreground pixel.
+    Centre,
+    /// The conservative hull: some foreground pixel lies within `margin_px`
+    /// pixels of the voxel cube's projection (a pixel within the cube's
+    /// footprint radius plus the margin of the centre's projection). The hull then contains the
+    /// body: every surface point's voxel is kept (a pixel is foreground when
+    /// the body covers its centre, so the rim of a silhouette needs the margin).
+    Footprint { margin_px: f32 },
+}
+
+impl CarveRule {
+    pub fn from_config(c: &voxcap_core::config::CarveConfig) -> Self {
+        match c.rule {
+            voxcap_core::config::CarveRuleConfig::Centre => CarveRule::Centre,
+            voxcap_core::config::CarveRuleConfig::Footprint => CarveRule::Footprint {
+                margin_px: c.margin_px,
+            },
+        }
+    }
+}
+
+impl Carver {
+    /// The carver a config asks for.
+    pub fn from_config(
+        cameras: &[Camera],
+        volume: &Volume,
+        c: &voxcap_core::config::CarveConfig,
+    ) -> Result<Self, CarveError> {
+        Self::with_rule(
+            cameras,
+            volume,
+            c.top_cell_voxels as usize,
+            c.tolerate_misses,
+            CarveRule::from_config(c),
+        )
+    }
+
+    pub fn new(
+        cameras: &[Camera],
+        volume: &Volume,
+        top_cell_voxels: usize,
+        tolerate_misses: u32,
+    ) -> Result<Self, CarveError> {
+        Self::with_rule(
+            cameras,
+            volume,
+            top_cell_voxels,
+            tolerate_misses,
+            CarveRule::Centre,
+        )
+    }
+
+    pub fn with_rule(
+        cameras: &[Camera],
+        volume: &Volume,
+        top_cell_voxels: usize,
+        tolerate_misses: u32,
+        rule: CarveRule,
+    ) -> Result<Self, CarveError> {
+        if !top_cell_voxels.is_power_of_two() || !(2..=64).contains(&top_cell_voxels) {
+            return Err(CarveError::TopCell(top_cell_voxels));
+        }
+        if cameras.len() > 64 {
+            return Err(CarveError::TooManyCameras(cameras.len()));
+        }
+        let grid = Grid::new(volume);
+        let projectors: Vec<CamProjector> = cameras.iter().map(CamProjector::new).collect();
+        for (i, p) in projectors.iter().enumerate() {
+            if !p.sees_box(volume.min_mm, volume.max_mm) {
+                return Err(CarveError::BlindCamera {
+                    camera: i,
+                    id: cameras[i].id.clone(),
+                });
+            }
+        }
+        let t = top_cell_voxels;
+        let mut top_cells = Vec::new();
+        for k in (0..grid.dims[2]).step_by(t) {
+            for j in (0..grid.dims[1]).step_by(t) {
+                for i in (0..grid.dims[0]).step_by(t) {
+                    top_cells.push([i, j, k]);
+                }
+            }
+        }
+        Ok(Self {
+            grid,
+            projectors,
+            ids: cameras.iter().map(|c| c.id.clone()).collect(),
+            top: t,
+            tolerate: tolerate_misses,
+            rule,
+            top_cells,
+            cubes: Vec::new(),
+        })
+    }
+
+    pub fn camera_count(&self) -> usize {
+        self.projectors.len()
+    }
+
+    pub fn projector(&self, camera: usize) -> &CamProjector {
+        &self.projectors[camera]
+    }
+
+    pub fn rule(&self) -> CarveRule {
+        self.rule
+    }
+
+    fn check(&self, sils: &[Option<&Silhouette>]) -> Result<u64, CarveError> {
+        if sils.len() != self.projectors.len() {
+            return Err(CarveError::CameraCount {
+                given: sils.len(),
+                cameras: self.projectors.len(),
+            });
+        }
+        let mut mask = 0u64;
+        for (c, s) in sils.iter().enumerate() {
+            if let Some(s) = s {
+                let p = &self.projectors[c];
+                if s.width as i64 != p.width
+                    || s.height as i64 != p.height
+                    || s.mask.len() != s.width * s.height
+                {
+                    return Err(CarveError::MaskSize {
+                        camera: c,
+                        id: self.ids[c].clone(),
+                        got_w: s.width,
+                        got_h: s.height,
+                        w: p.width as usize,
+                        h: p.height as usize,
+                    });
+                }
+                mask |= 1 << c;
+            }
+        }
+        if mask == 0 {
+            return Err(CarveError::NoCameras);
+        }
+        Ok(mask)
+    }
+
+    /// Carves one frameset; `sils[c]` is `None` for a camera missing from it.
+    /// Runs the top cells in parallel on the current rayon pool.
+    pub fn carve(
+        &mut self,
+        sils: &[Option<&Silhouette>],
+        out: &mut Hull,
+    ) -> Result<(), CarveError> {
+        self.carve_impl(sils, out, true)
+    }
+
+    /// As [`Self::carve`], on the calling thread only.
+    pub fn carve_serial(
+        &mut self,
+        sils: &[Option<&Silhouette>],
+        out: &mut Hull,
+    ) -> Result<(), CarveError> {
+        self.carve_impl(sils, out, false)
+    }
+
+    fn carve_impl(
+        &mut self,
+        sils: &[Option<&Silhouette>],
+        out: &mut Hull,
+        parallel: bool,
+    ) -> Result<(), CarveError> {
+        use rayon::prelude::*;
+        let cams = self.check(sils)?;
+        let t = self.top;
+        if self.cubes.len() < self.top_cells.len() {
+            self.cubes
+                .resize(self.top_cells.len(), LocalCube::default());
+        }
+        let ctx = Ctx::new(
+            &self.grid,
+            &self.projectors,
+            sils,
+            self.tolerate,
+            t,
+            self.rule,
+        );
+        let cells = &self.top_cells;
+        let work = |(cell, cube): (&[usize; 3], &mut LocalCube)| -> CarveStats {
+            cube.any = false;
+            let mut stats = CarveStats::default();
+            ctx.top_cell(*cell, cams, cube, &mut stats);
+            stats
+        };
+        let stats: CarveStats = if parallel {
+            cells
+                .par_iter()
+                .zip(self.cubes.par_iter_mut())
+                .map(work)
+                .reduce(CarveStats::default, |mut a, b| {
+                    a += b;
+                    a
+                })
+        } else {
+            let mut s = CarveStats::default();
+            for pair in cells.iter().zip(self.cubes.iter_mut()) {
+                s += work(pair);
+            }
+            s
+        };
+        out.assemble(&self.grid, t, cells, &self.cubes);
+        out.stats = stats;
+        Ok(())
+    }
+}
+
+pub(crate) struct Ctx<'a> {
+    grid: &'a Grid,
+    proj: &'a [CamProjector],
+    sils: &'a [Option<&'a Silhouette>],
+    k: u32,
+    t: usize,
+    /// Half-diagonal of a voxel cube (0 for the centre rule), mm.
+    cube_half: f64,
+    /// Added to every voxel's footprint radius, pixels.
+    margin: f32,
+}
+
+/// Per-camera bounds that hold throughout a top cell.
+struct Bounds {
+    /// Leaf footprint radius, pixels.
+    kpx: [f32; 64],
+    /// Distortion Jacobian bound.
+    lip: [f32; 64],
+}
+
+/// The voxel-centre box of the top cell at `at`, clipped to the grid: its centre and half-diagonal.
+pub(crate) fn top_cell_box(grid: &Grid, t: usize, at: [usize; 3]) -> (DVec3, f64) {
+    let d = grid.dims;
+    let end = [
+        (at[0] + t).min(d[0]),
+        (at[1] + t).min(d[1]),
+        (at[2] + t).min(d[2]),
+    ];
+    let lo = grid.centre(at[0], at[1], at[2]);
+    let hi = grid.centre(end[0] - 1, end[1] - 1, end[2] - 1);
+    ((lo + hi) * 0.5, (hi - lo).length() * 0.5)
+}
+
+/// Voxel rectangles of camera `cam` for the eight voxels of the 2-aligned
+/// block at `base`; the shared leaf computation of both carvers.
+#[inline]
+pub(crate) fn leaf_rects(
+    grid: &Grid,
+    proj: &CamProjector,
+    base: [usize; 3],
+    footprint_px: f32,
+) -> projection::Rects8 {
+    let sib = proj.siblings(grid.centre(base[0], base[1], base[2]), 1, grid.voxel_mm);
+    // Leaves have no extent beyond their footprint: no Jacobian term.
+    proj.rects8(&sib, 0.0, footprint_px, 0.0, 0, 1.0)
+}
+
+/// Whether a leaf rectangle keeps its voxel: under the footprint rule some
+/// foreground pixel in it, under the centre rule its (single) pixel.
+/// `p` is the pixel of the voxel centre (inside the rectangle).
+#[inline]
+pub(crate) fn leaf_keeps(sil: &Silhouette, r: Option<[i32; 4]>) -> bool {
+    let Some([u0, u1, v0, v1]) = r else {
+        return true;
+    };
+    sil.any(u0 as i64, u1 as i64, v0 as i64, v1 as i64)
+}
+
+/// `COLS[a][b]`: columns a..=b of a 4 × 4 nibble window, in every row.
+const fn cols_table() -> [[u16; 4]; 4] {
+    let mut t = [[0u16; 4]; 4];
+    let mut a = 0;
+    while a < 4 {
+        let mut b = a;
+        while b < 4 {
+            let nib = ((1u16 << (b + 1)) - 1) & !((1u16 << a) - 1);
+            t[a][b] = nib * 0x1111;
+            b += 1;
+        }
+        a += 1;
+    }
+    t
+}
+
+/// `ROWS[a][b]`: rows a..=b of a 4 × 4 nibble window.
+const fn rows_table() -> [[u16; 4]; 4] {
+    let mut t = [[0u16; 4]; 4];
+    let mut a = 0;
+    while a < 4 {
+        let mut b = a;
+        while b < 4 {
+            let mut m = 0u16;
+            let mut r = a;
+            while r <= b {
+                m |= 0xF << (4 * r);
+                r += 1;
+            }
+            t[a][b] = m;
+            b += 1;
+        }
+        a += 1;
+    }
+    t
+}
+
+const COLS: [[u16; 4]; 4] = cols_table();
+const ROWS: [[u16; 4]; 4] = rows_table();
+
+/// Which of eight sibling voxels a camera keeps (bit i for lane i), for the
+/// lanes in `alive`: the same predicate as [`leaf_keeps`], answered from one
+/// 4 × 4 window of the mask when the eight rectangles fit in it.
+#[inline]
+fn leaf_batch(sil: &Silhouette, r: &projection::Rects8, alive: u8) -> u8 {
+    let lanes = alive & r.ok;
+    let mut keep = alive & !r.ok; // cameras that cannot bound a voxel do not carve it
+    if lanes == 0 {
+        return keep;
+    }
+    let (mut u0, mut u1, mut v0, mut v1) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
+    for i in 0..8 {
+        if lanes & (1 << i) != 0 {
+            u0 = u0.min(r.u0[i]);
+            u1 = u1.max(r.u1[i]);
+            v0 = v0.min(r.v0[i]);
+            v1 = v1.max(r.v1[i]);
+        }
+    }
+    let fits = u1 - u0 < 4
+        && v1 - v0 < 4
+        && u0 >= 0
+        && v0 >= 0
+        && u0 + 3 < sil.width as i32
+        && v0 + 3 < sil.height as i32;
+    if !fits {
+        for i in 0..8 {
+            if lanes & (1 << i) != 0 && leaf_keeps(sil, r.get(i)) {
+                keep |= 1 << i;
+            }
+        }
+        return keep;
+    }
+    let win = sil.window4(u0 as usize, v0 as usize);
+    if win == 0 {
+        return keep;
+    }
+    for i in 0..8 {
+        let m = COLS[(r.u0[i] - u0) as usize & 3][(r.u1[i] - u0) as usize & 3]
+            & ROWS[(r.v0[i] - v0) as usize & 3][(r.v1[i] - v0) as usize & 3];
+        keep |= (((win & m) != 0) as u8 & (lanes >> i) & 1) << i;
+    }
+    keep
+}
+
+impl<'a> Ctx<'a> {
+    pub(crate) fn new(
+        grid: &'a Grid,
+        proj: &'a [CamProjector],
+        sils: &'a [Option<&'a Silhouette>],
+        k: u32,
+        t: usize,
+        rule: CarveRule,
+    ) -> Self {
+        let (cube_half, margin) = match rule {
+            CarveRule::Centre => (0.0, 0.0),
+            CarveRule::Footprint { margin_px } => {
+                (grid.voxel_mm * 3f64.sqrt() * 0.5, margin_px.max(0.0))
+            }
+        };
+        Self {
+            grid,
+            proj,
+            sils,
+            k,
+            t,
+            cube_half,
+            margin,
+        }
+    }
+
+    /// Per camera, the leaf footprint radius (pixels) inside a top cell
+    /// (what the dense reference needs; the carver computes them lazily).
+    pub(crate) fn footprints(&self, at: [usize; 3]) -> [f32; 64] {
+        let mut out = [0f32; 64];
+        let (c, h) = top_cell_box(self.grid, self.t, at);
+        for (o, p) in out.iter_mut().zip(self.proj) {
+            *o = p.top_bounds(c, h, self.cube_half).0 + self.margin;
+        }
+        out
+    }
+
+    fn top_cell(&self, at: [usize; 3], cams: u64, cube: &mut LocalCube, stats: &mut CarveStats) {
+        let t = self.t;
+        let (centre, half) = top_cell_box(self.grid, t, at);
+        let mut bounds = Bounds {
+            kpx: [0.0; 64],
+            lip: [1.0; 64],
+        };
+        let mut unresolved = cams;
+        let mut misses = 0;
+        let mut order = cams;
+        stats.cells_tested += 1;
+        while order != 0 {
+            let cam = order.trailing_zeros() as usize;
+            order &= order - 1;
+            let (kpx, lip) = self.proj[cam].top_bounds(centre, half, self.cube_half);
+            let kpx = kpx + self.margin;
+            bounds.kpx[cam] = kpx;
+            bounds.lip[cam] = lip;
+            let slack = F32_SLACK_PX as f64;
+            let Some(([u0, u1, v0, v1], [a0, a1, b0, b1])) =
+                self.proj[cam].rect_pair(centre, half, kpx as f64 + 2.0 * slack, 2.0 * slack)
+            else {
+                continue;
+            };
+            stats.rect_tests += 1;
+            let sil = self.sils[cam].expect("present");
+            if sil.count(u0, u1, v0, v1) == 0 {
+                misses += 1;
+                unresolved &= !(1 << cam);
+                if misses > self.k {
+                    return;
+                }
+            } else if sil.coverage(a0, a1, b0, b1) == Coverage::Full {
+                unresolved &= !(1 << cam);
+            }
+        }
+        let d = self.grid.dims;
+        let end = [
+            (at[0] + t).min(d[0]),
+            (at[1] + t).min(d[1]),
+            (at[2] + t).min(d[2]),
+        ];
+        if unresolved == 0 {
+            self.set(at, at, end, cube);
+            return;
+        }
+        let mut hint = unresolved.trailing_zeros() as usize;
+        self.children(
+            at, at, t, unresolved, misses, &bounds, cube, &mut hint, stats,
+        );
+    }
+
+    /// Classifies the eight children of the partial cell at `at` (edge `s`)
+    /// in every camera still unresolved, eight at a time, and recurses.
+    #[allow(clippy::too_many_arguments)]
+    fn children(
+        &self,
+        top: [usize; 3],
+        at: [usize; 3],
+        s: usize,
+        unresolved: u64,
+        misses: u32,
+        bounds: &Bounds,
+        cube: &mut LocalCube,
+        hint: &mut usize,
+        stats: &mut CarveStats,
+    ) {
+        let kpx = &bounds.kpx;
+        let h = s / 2;
+        let d = self.grid.dims;
+        let mut alive = 0u8;
+        for (i, b) in projection::CHILD_OFFSETS.iter().enumerate() {
+            let c = [at[0] + b[0] * h, at[1] + b[1] * h, at[2] + b[2] * h];
+            if c[0] < d[0] && c[1] < d[1] && c[2] < d[2] {
+                alive |= 1 << i;
+            }
+        }
+        let mut unres = [unresolved; 8];
+        let mut miss = [misses; 8];
+        let leaf = h == 1;
+        let v = self.grid.voxel_mm;
+        let off = (h as f64 - 1.0) * 0.5 * v;
+        let first = self.grid.centre(at[0], at[1], at[2]) + DVec3::splat(off);
+        let half = ((h as f64 - 1.0) * v * 3f64.sqrt() * 0.5) as f32;
+        let mut order = unresolved;
+        let mut next = if order & (1 << *hint) != 0 {
+            Some(*hint)
+        } else {
+            None
+        };
+        while order != 0 && alive != 0 {
+            let cam = next
+                .take()
+                .unwrap_or_else(|| order.trailing_zeros() as usize);
+            order &= !(1 << cam);
+            let sil = self.sils[cam].expect("present");
+            let rects = if leaf {
+                stats.point_tests += alive.count_ones() as u64;
+                leaf_rects(self.grid, &self.proj[cam], at, kpx[cam])
+            } else {
+                stats.rect_tests += alive.count_ones() as u64;
+                let sib = self.proj[cam].siblings(first, h, v);
+                // Cells get a second slack so they contain their voxels' rectangles.
+                // A camera rejects a cell when the outer rectangle (voxel footprints
+                // included) is empty, and accepts it when the inner one (the voxel
+                // centres' pixels) is all foreground.
+                self.proj[cam].rects8(
+                    &sib,
+                    half,
+                    kpx[cam] + F32_SLACK_PX,
+                    2.0 * F32_SLACK_PX,
+                    0,
+                    bounds.lip[cam],
+                )
+            };
+            let bit = 1u64 << cam;
+            if leaf {
+                let keep = leaf_batch(sil, &rects, alive);
+                let mut lanes = alive;
+                while lanes != 0 {
+                    let i = lanes.trailing_zeros() as usize;
+                    lanes &= lanes - 1;
+                    unres[i] &= !bit;
+                    if keep & (1 << i) == 0 {
+                        miss[i] += 1;
+                        if miss[i] > self.k {
+                            alive &= !(1 << i);
+                            *hint = cam;
+                        }
+                    }
+                }
+                continue;
+            }
+            let mut lanes = alive;
+            while lanes != 0 {
+                let i = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                let out = {
+                    let Some([u0, u1, v0, v1]) = rects.get(i) else {
+                        continue;
+                    };
+                    if !sil.any(u0 as i64, u1 as i64, v0 as i64, v1 as i64) {
+                        unres[i] &= !bit;
+                        true
+                    } else {
+                        let [a0, a1, b0, b1] = rects.inner(i);
+                        if sil.coverage(a0 as i64, a1 as i64, b0 as i64, b1 as i64)
+                            == Coverage::Full
+                        {
+                            unres[i] &= !bit;
+                        }
+                        false
+                    }
+                };
+                if out {
+                    miss[i] += 1;
+                    if miss[i] > self.k {
+                        alive &= !(1 << i);
+                        *hint = cam;
+                    }
+                }
+            }
+        }
+        stats.cells_tested += alive.count_ones() as u64;
+        while alive != 0 {
+            let i = alive.trailing_zeros() as usize;
+            alive &= alive - 1;
+            let b = projection::CHILD_OFFSETS[i];
+            let c = [at[0] + b[0] * h, at[1] + b[1] * h, at[2] + b[2] * h];
+            if unres[i] == 0 || leaf {
+                let end = [
+                    (c[0] + h).min(d[0]),
+                    (c[1] + h).min(d[1]),
+                    (c[2] + h).min(d[2]),
+                ];
+                self.set(top, c, end, cube);
+            } else {
+                self.children(top, c, h, unres[i], miss[i], bounds, cube, hint, stats);
+            }
+        }
+    }
+
+    fn set(&self, top: [usize; 3], at: [usize; 3], end: [usize; 3], cube: &mut LocalCube) {
+        let t = self.t;
+        if !cube.any {
+            cube.rows.clear();
+            cube.rows.resize(t * t, 0);
+            cube.any = true;
+        }
+        let x0 = at[0] - top[0];
+        let x1 = end[0] - top[0];
+        let bits = if x1 - x0 == 64 {
+            u64::MAX
+        } else {
+            ((1u64 << (x1 - x0)) - 1) << x0
+        };
+        for z in at[2]..end[2] {
+            for y in at[1]..end[1] {
+                cube.rows[(z - top[2]) * t + (y - top[1])] |= bits;
+            }
+        }
+    }
+}
+
+impl Hull {
+    fn assemble(&mut self, grid: &Grid, t: usize, cells: &[[usize; 3]], cubes: &[LocalCube]) {
+        self.grid = Some(*grid);
+        self.surface_mm.clear();
+        self.surface_idx.clear();
+        self.occupied = 0;
+        // Bounding box of the non-empty top cells.
+        let mut lo = [usize::MAX; 3];
+        let mut hi = [0usize; 3];
+        for (c, cube) in cells.iter().zip(cubes) {
+            if cube.any {
+                for a in 0..3 {
+                    lo[a] = lo[a].min(c[a]);
+                    hi[a] = hi[a].max((c[a] + t).min(grid.dims[a]));
+                }
+            }
+        }
+        if lo[0] == usize::MAX {
+            self.origin = [0; 3];
+            self.ny = 0;
+            self.nz = 0;
+            self.words = 0;
+            self.occ.clear();
+            self.surf.clear();
+            self.block_dims = [0; 3];
+            self.block_start.clear();
+            return;
+        }
+        let ox = lo[0] / 64 * 64;
+        self.origin = [ox, lo[1], lo[2]];
+        self.words = (hi[0] - ox).div_ceil(64);
+        self.ny = hi[1] - lo[1];
+        self.nz = hi[2] - lo[2];
+        let n = self.words * self.ny * self.nz;
+        self.occ.clear();
+        self.occ.resize(n, 0);
+        for (c, cube) in cells.iter().zip(cubes) {
+            if !cube.any {
+                continue;
+            }
+            let word = (c[0] - ox) / 64;
+            let shift = (c[0] - ox) % 64;
+            for z in 0..t.min(grid.dims[2] - c[2]) {
+                for y in 0..t.min(grid.dims[1] - c[1]) {
+                    let bits = cube.rows[z * t + y];
+                    if bits != 0 {
+                        let row = (c[2] + z - lo[2]) * self.ny + (c[1] + y - lo[1]);
+                        self.occ[row * self.words + word] |= bits << shift;
+                    }
+                }
+            }
+        }
+        self.occupied = self.occ.iter().map(|w| w.count_ones() as u64).sum();
+        self.extract_surface(grid);
+    }
+
+    fn extract_surface(&mut self, grid: &Grid) {
+        let w = self.words;
+        let (ny, nz) = (self.ny, self.nz);
+        self.surf.clear();
+        self.surf.resize(self.occ.len(), 0);
+        let zero = vec![0u64; w];
+        let occ = &self.occ;
+        let row = |y: isize, z: isize| -> &[u64] {
+            if y < 0 || z < 0 || y as usize >= ny || z as usize >= nz {
+                return &zero;
+            }
+            let r = (z as usize * ny + y as usize) * w;
+            &occ[r..r + w]
+        };
+        for z in 0..nz as isize {
+            for y in 0..ny as isize {
+                let me = row(y, z);
+                let ym = row(y - 1, z);
+                let yp = row(y + 1, z);
+                let zm = row(y, z - 1);
+                let zp = row(y, z + 1);
+                let base = (z as usize * ny + y as usize) * w;
+                for x in 0..w {
+                    let m = me[x];
+                    if m == 0 {
+                        continue;
+                    }
+                    let prev = if x > 0 { me[x - 1] } else { 0 };
+                    let next = if x + 1 < w { me[x + 1] } else { 0 };
+                    let left = (m << 1) | (prev >> 63);
+                    let right = (m >> 1) | (next << 63);
+                    let interior = left & right & ym[x] & yp[x] & zm[x] & zp[x];
+                    self.surf[base + x] = m & !interior;
+                }
+            }
+        }
+        // Block index: count per block, prefix sums, then place points.
+        let bd = [
+            (w * 64).div_ceil(BLOCK),
+            self.ny.div_ceil(BLOCK),
+            self.nz.div_ceil(BLOCK),
+        ];
+        self.block_dims = bd;
+        let nb = bd[0] * bd[1] * bd[2];
+        self.block_start.clear();
+        self.block_start.resize(nb + 1, 0);
+        let block_of =
+            |x: usize, y: usize, z: usize| ((z / BLOCK) * bd[1] + y / BLOCK) * bd[0] + x / BLOCK;
+        for z in 0..self.nz {
+            for y in 0..self.ny {
+                let base = (z * self.ny + y) * w;
+                for xw in 0..w {
+                    let mut bits = self.surf[base + xw];
+                    while bits != 0 {
+                        let b = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        self.block_start[block_of(xw * 64 + b, y, z) + 1] += 1;
+                    }
+                }
+            }
+        }
+        for i in 0..nb {
+            self.block_start[i + 1] += self.block_start[i];
+        }
+        let total = self.block_start[nb] as usize;
+        self.surface_mm.resize(total, Vec3::ZERO);
+        self.surface_idx.resize(total, [0; 3]);
+        let mut fill = self.block_start.clone();
+        let o = self.origin;
+        for z in 0..self.nz {
+            for y in 0..self.ny {
+                let base = (z * self.ny + y) * w;
+                for xw in 0..w {
+                    let mut bits = self.surf[base + xw];
+                    while bits != 0 {
+                        let b = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        let x = xw * 64 + b;
+                        let slot = &mut fill[block_of(x, y, z)];
+                        let (gi, gj, gk) = (o[0] + x, o[1] + y, o[2] + z);
+                        self.surface_idx[*slot as usize] = [gi as u16, gj as u16, gk as u16];
+                        self.surface_mm[*slot as usize] = grid.centre(gi, gj, gk).as_vec3();
+                        *slot += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    pub fn surface_count(&self) -> usize {
+        self.surface_mm.len()
+    }
+
+    /// Whether voxel (i, j, k) of the grid is occupied.
+    pub fn is_occupied(&self, v: [usize; 3]) -> bool {
+        let o = self.origin;
+        if v[0] < o[0] || v[1] < o[1] || v[2] < o[2] {
+            return false;
+        }
+        let (x, y, z) = (v[0] - o[0], v[1] - o[1], v[2] - o[2]);
+        if x >= self.words * 64 || y >= self.ny || z >= self.nz {
+            return false;
+        }
+        let w = self.occ[(z * self.ny + y) * self.words + x / 64];
+        (w >> (x % 64)) & 1 == 1
+    }
+
+    /// Whether voxel (i, j, k) is a surface voxel.
+    pub fn is_surface(&self, v: [usize; 3]) -> bool {
+        let o = self.origin;
+        if v[0] < o[0] || v[1] < o[1] || v[2] < o[2] {
+            return false;
+        }
+        let (x, y, z) = (v[0] - o[0], v[1] - o[1], v[2] - o[2]);
+        if x >= self.words * 64 || y >= self.ny || z >= self.nz {
+            return false;
+        }
+        let w = self.surf[(z * self.ny + y) * self.words + x / 64];
+        (w >> (x % 64)) & 1 == 1
+    }
+
+    /// All occupied voxels' grid indices (for tests and exports; allocates).
+    pub fn occupied_voxels(&self) -> Vec<[usize; 3]> {
+        let mut out = Vec::with_capacity(self.occupied as usize);
+        for z in 0..self.nz {
+            for y in 0..self.ny {
+                for xw in 0..self.words {
+                    let mut bits = self.occ[(z * self.ny + y) * self.words + xw];
+                    while bits != 0 {
+                        let b = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        out.push([
+                            self.origin[0] + xw * 64 + b,
+                            self.origin[1] + y,
+                            self.origin[2] + z,
+                        ]);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Calls `f` with every slice of surface points whose block meets the
+    /// box `[lo, hi]` (mm). Points in those blocks may lie slightly outside the box.
+    pub fn for_blocks_in(&self, lo: Vec3, hi: Vec3, mut f: impl FnMut(&[Vec3])) {
+        let Some(g) = self.grid else { return };
+        if self.block_start.is_empty() {
+            return;
+        }
+        let v = g.voxel_mm as f32;
+        let gmin = g.min_mm.as_vec3();
+        let to_block = |p: Vec3, a: usize| -> isize {
+            let q = ((p[a] - gmin[a]) / v).floor() as isize - self.origin[a] as isize;
+            q.div_euclid(BLOCK as isize)
+        };
+        let bd = self.block_dims;
+        let range = |a: usize| -> Option<(usize, usize)> {
+            let b0 = to_block(lo, a).max(0);
+            let b1 = to_block(hi, a).min(bd[a] as isize - 1);
+            (b0 <= b1).then_some((b0 as usize, b1 as usize))
+        };
+        let (Some((x0, x1)), Some((y0, y1)), Some((z0, z1))) = (range(0), range(1), range(2))
+        else {
+            return;
+        };
+        for bz in z0..=z1 {
+            for by in y0..=y1 {
+                let row = (bz * bd[1] + by) * bd[0];
+                let s = self.block_start[row + x0] as usize;
+                let e = self.block_start[row + x1 + 1] as usize;
+                if e > s {
+                    f(&self.surface_mm[s..e]);
+                }
+            }
+        }
+    }
+}

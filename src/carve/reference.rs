@@ -1,0 +1,44 @@
+//! The dense reference carver: every voxel against every camera, one voxel
+//! at a time. Too slow for live use (70 M voxels × 16 cameras at 5 mm); it
+//! exists so tests can check that the coarse-to-fine carver returns exactly
+//! the same voxels. It evaluates each voxel with the same leaf computation
+//! (`leaf_rects`, `leaf_keeps`) as the fast carver.
+
+use super::projection::CamProjector;
+use super::{CarveRule, Ctx, Grid, leaf_keeps, leaf_rects};
+use crate::silhouette::Silhouette;
+
+/// Occupied voxels, as a flat `dims[0] × dims[1] × dims[2]` array (x fastest).
+/// `top_cell_voxels` must match the carver's (footprints are sized per top cell).
+pub fn carve_dense(
+    grid: &Grid,
+    projectors: &[CamProjector],
+    sils: &[Option<&Silhouette>],
+    tolerate_misses: u32,
+    rule: CarveRule,
+    top_cell_voxels: usize,
+) -> Vec<bool> {
+    let [nx, ny, nz] = grid.dims;
+    let t = top_cell_voxels;
+    let ctx = Ctx::new(grid, projectors, sils, tolerate_misses, t, rule);
+    let mut out = vec![false; nx * ny * nz];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let kpx = ctx.footprints([i / t * t, j / t * t, k / t * t]);
+                let base = [i & !1, j & !1, k & !1];
+                let lane = (i & 1) | ((j & 1) << 1) | ((k & 1) << 2);
+                let mut misses = 0;
+                for (c, (p, s)) in projectors.iter().zip(sils).enumerate() {
+                    let Some(s) = s else { continue };
+                    let rects = leaf_rects(grid, p, base, kpx[c]);
+                    if !leaf_keeps(s, rects.get(lane)) {
+                        misses += 1;
+                    }
+                }
+                out[(k * ny + j) * nx + i] = misses <= tolerate_misses;
+            }
+        }
+    }
+    out
+}
