@@ -7,9 +7,14 @@
 //! range its GM(1,1) grey prediction gives. See `docs/architecture.md` for
 //! how the stages fit together.
 
+pub mod body;
 pub mod carve;
+pub mod evaluate;
 pub mod info;
+pub mod pose;
 pub mod reconstruct;
+pub mod replay;
 pub mod silhouette;
+pub mod track;
 
 pub use voxcap_core as core;

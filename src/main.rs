@@ -32,6 +32,25 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run a recorded session through the whole pipeline.
+    Replay {
+        session: PathBuf,
+        /// Pipeline settings (default: the embedded config; the rig is the session's).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// As fast as possible instead of in real time.
+        #[arg(long)]
+        fast: bool,
+        /// Write every pose as a JSON line.
+        #[arg(long)]
+        poses: Option<PathBuf>,
+        /// Write the report (timings, accuracy, prediction errors) as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Seconds after the first person frameset (the T-pose) that are not scored.
+        #[arg(long, default_value_t = 1.5)]
+        skip_s: f64,
+    },
     /// Carve one frameset of a session into a PLY point cloud of surface voxels.
     Carve {
         session: PathBuf,
@@ -78,6 +97,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             print!("{}", cfg.summary());
             println!("ok");
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Replay { session, config, fast, poses, report, skip_s } => {
+            let cfg = match &config {
+                Some(p) => Config::load(p)?,
+                None => Config::embedded(),
+            };
+            let profile = match &cfg.raw.track.profile {
+                Some(p) => Some(voxcap::body::BodyProfile::load(p).map_err(anyhow::Error::msg)?),
+                None => None,
+            };
+            let opts = voxcap::replay::ReplayOptions { fast, poses, report, skip_s, profile };
+            let r = voxcap::replay::replay(&session, &cfg, &opts)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Carve {

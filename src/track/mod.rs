@@ -1,0 +1,768 @@
+//! Skeleton tracking (section III): the hierarchical estimation of the
+//! paper. For every frameset, root first, then its children and their
+//! descendants, each joint
+//! 1. predicts its parameters with GM(1,1) (or constant velocity),
+//! 2. searches around the prediction for the cylinder rotation (α, β) that
+//!    maximises eq 8 — the surface voxels inside its cylinder,
+//! 3. converts α, β to θ, ψ by eqs 6–7,
+//! 4. places itself and its descendants by eqs 1–3,
+//! 5. appends the result to its grey series.
+//!
+//! Beyond the paper: the root's position is searched with the torso and both
+//! thighs (the hips anchor it vertically); the girdles (hips, shoulders), which
+//! carry no cylinder, turn as rigid pairs about the spine to fit the limbs
+//! below them (left/right consistency); knees cannot bend forward; the arm
+//! and leg searches ignore voxels the torso cylinder already explains; and a
+//! collapse of the total fitness (tracking loss) widens every search until
+//! the fit recovers.
+
+pub mod fitness;
+pub mod init;
+pub mod predict;
+
+use crate::body::{cylinder_from_skeleton, direction, skeleton_from_cylinder, BodyProfile, Cylinder, State};
+use crate::carve::Hull;
+use fitness::LocalPoints;
+use glam::{DQuat, DVec3, Vec3};
+use predict::{PredictorKind, Series, SeriesKind};
+use std::f64::consts::PI;
+use voxcap_core::skeleton::{Joint, JointPositions, JOINT_COUNT};
+
+/// Tracker settings.
+#[derive(Clone, Debug)]
+pub struct TrackParams {
+    pub predictor: PredictorKind,
+    /// Samples in each grey series.
+    pub window: usize,
+    /// Shell tolerance added to every radius (about one voxel), mm.
+    pub tolerance_mm: f64,
+    /// First step of a direction search, degrees (the coarse grid spans ±2 steps).
+    pub step_deg: f64,
+    /// Smallest step, degrees.
+    pub min_step_deg: f64,
+    /// First step of the root search, mm.
+    pub root_step_mm: f64,
+    /// Arm and leg searches ignore voxels inside the torso cylinder.
+    pub exclude_torso: bool,
+    /// Weight of surface voxels deep inside a cylinder (within `core_fraction`
+    /// of its radius from the axis): beyond eq 8, they show the cylinder
+    /// overlapping another part. 0 gives the paper's pure count.
+    pub core_penalty: f64,
+    pub core_fraction: f64,
+    pub fitness: Fitness,
+    /// Half-width of the shell, as a fraction of the radius.
+    pub shell_fraction: f64,
+    /// The torso cylinder reaches below the root by this fraction of its
+    /// length, over the pelvis (whose voxels would otherwise pull it down).
+    pub pelvis_extension: f64,
+    /// Largest root displacement a prediction may propose per frameset, mm.
+    pub max_root_step_mm: f64,
+    /// Largest turn of a bone a prediction may propose per frameset, degrees.
+    pub max_turn_deg: f64,
+    /// The root stays inside this box (the capture volume), mm.
+    pub bounds_mm: Option<(DVec3, DVec3)>,
+}
+
+impl Default for TrackParams {
+    fn default() -> Self {
+        Self {
+            predictor: PredictorKind::Gm11,
+            window: 5,
+            tolerance_mm: 5.0,
+            step_deg: 10.0,
+            min_step_deg: 0.6,
+            root_step_mm: 16.0,
+            exclude_torso: true,
+            core_penalty: 2.0,
+            core_fraction: 0.6,
+            fitness: Fitness::Shell,
+            shell_fraction: 0.35,
+            pelvis_extension: 0.15,
+            max_root_step_mm: 120.0,
+            max_turn_deg: 40.0,
+            bounds_mm: None,
+        }
+    }
+}
+
+/// One frameset's result.
+#[derive(Clone, Debug)]
+pub struct TrackOutput {
+    pub state: State,
+    pub joints: JointPositions,
+    /// The predicted state's joints (before the search): what Table I compares.
+    pub predicted: JointPositions,
+    /// Eq 8 per cylinder, in [`Cylinder::ALL`] order, and for the head sphere.
+    pub fitness: [u32; 12],
+    pub head_fitness: u32,
+    /// The fit collapsed: searches are widened until it recovers.
+    pub lost: bool,
+}
+
+/// A tracked person.
+pub struct Tracker {
+    params: TrackParams,
+    profile: BodyProfile,
+    state: State,
+    /// Root x, y, z, then θ and ψ of joints 1..17.
+    series: Vec<Series>,
+    probe: LocalPoints,
+    root_probes: Vec<LocalPoints>,
+    /// cos of the angle between each girdle's left half and the spine, as initialised.
+    girdle_cos: [f64; 2],
+    history: Vec<f64>,
+    lost_frames: u32,
+    widen: f64,
+}
+
+/// First of the three series (direction cosines x, y, z) of joint `j`.
+fn series_index(j: Joint) -> usize {
+    3 + 3 * (j.index() - 1)
+}
+
+/// Rotates `d` by the small angles (a, b) about two axes perpendicular to it.
+fn tilt(d: DVec3, e1: DVec3, e2: DVec3, a: f64, b: f64) -> DVec3 {
+    let rho = (a * a + b * b).sqrt();
+    if rho < 1e-12 {
+        return d;
+    }
+    let axis = (e1 * b - e2 * a).normalize();
+    DQuat::from_axis_angle(axis, rho) * d
+}
+
+fn basis(d: DVec3) -> (DVec3, DVec3) {
+    let e1 = d.any_orthonormal_vector();
+    (e1, d.cross(e1))
+}
+
+impl Tracker {
+    pub fn new(profile: BodyProfile, state: State, params: TrackParams) -> Self {
+        // Root x, y, z, then each joint's direction (θ, ψ as a unit vector:
+        // ψ is singular where a bone points straight up or down, and legs
+        // hang near there, so the series follow the direction cosines).
+        let mut series = Vec::with_capacity(3 + 3 * (JOINT_COUNT - 1));
+        for _ in 0..3 + 3 * (JOINT_COUNT - 1) {
+            series.push(Series::new(SeriesKind::Linear, params.window));
+        }
+        let spine = state.dir(Joint::Breast);
+        let girdle_cos = [state.dir(Joint::LShoulder).dot(spine), state.dir(Joint::LHip).dot(spine)];
+        let mut t = Self { params, profile, state, series, probe: LocalPoints::default(), root_probes: Vec::new(), girdle_cos: [0.0; 2], history: Vec::new(), lost_frames: 0, widen: 1.0 };
+        t.girdle_cos = girdle_cos;
+        t.push_state();
+        t
+    }
+
+    /// Makes each girdle rigid again: left and right halves opposite, at the
+    /// angle to the spine they had when initialised.
+    fn fix_girdles(&self, s: &mut State) {
+        let spine = s.dir(Joint::Breast);
+        for (k, (l, r)) in [(Joint::LShoulder, Joint::RShoulder), (Joint::LHip, Joint::RHip)].into_iter().enumerate() {
+            let d = (s.dir(l) - s.dir(r)).normalize_or(s.dir(l));
+            let perp = (d - spine * d.dot(spine)).normalize_or(spine.any_orthonormal_vector());
+            let c = self.girdle_cos[k].clamp(-0.99, 0.99);
+            let dl = perp * (1.0 - c * c).sqrt() + spine * c;
+            s.set_dir(l, dl);
+            s.set_dir(r, -(perp * (1.0 - c * c).sqrt()) + spine * c);
+        }
+    }
+
+    /// Restarts tracking from a known state (the grey series restart too).
+    pub fn reset(&mut self, state: State) {
+        self.state = state;
+        for series in &mut self.series {
+            series.clear();
+        }
+        self.push_state();
+    }
+
+    pub fn profile(&self) -> &BodyProfile {
+        &self.profile
+    }
+
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// GM(1,1) fits that fell back to constant velocity, over all series.
+    pub fn fallbacks(&self) -> u64 {
+        self.series.iter().map(|s| s.fallbacks).sum()
+    }
+
+    fn push_state(&mut self) {
+        let s = self.state;
+        for k in 0..3 {
+            self.series[k].push(s.root[k]);
+        }
+        for j in Joint::ALL.into_iter().skip(1) {
+            let i = series_index(j);
+            let d = s.dir(j);
+            for k in 0..3 {
+                self.series[i + k].push(d[k]);
+            }
+        }
+    }
+
+    /// Step 1: the predicted state, limited to what a body can do in one
+    /// frameset (the root moves at most `max_root_step_mm`, a bone turns at
+    /// most `max_turn_deg`): a grey model fed a bad fit must not run away.
+    fn predict(&mut self) -> State {
+        let mut p = self.predict_with(self.params.predictor);
+        self.fix_girdles(&mut p);
+        let last = self.state;
+        let d = p.root - last.root;
+        let max = self.params.max_root_step_mm;
+        if d.length() > max {
+            p.root = last.root + d.normalize() * max;
+        }
+        let max_turn = self.params.max_turn_deg.to_radians();
+        for j in Joint::ALL.into_iter().skip(1) {
+            let (a, b) = (last.dir(j), p.dir(j));
+            let ang = a.dot(b).clamp(-1.0, 1.0).acos();
+            if ang > max_turn {
+                let axis = a.cross(b).normalize_or(a.any_orthonormal_vector());
+                p.set_dir(j, DQuat::from_axis_angle(axis, max_turn) * a);
+            }
+        }
+        p
+    }
+
+    /// The state a predictor would give for the next frameset (the report
+    /// compares GM(1,1) against constant velocity on the same series).
+    pub fn predict_with(&mut self, kind: PredictorKind) -> State {
+        let mut p = self.state;
+        for k in 0..3 {
+            if let Some(v) = self.series[k].predict(kind) {
+                p.root[k] = v;
+            }
+        }
+        for j in Joint::ALL.into_iter().skip(1) {
+            let i = series_index(j);
+            let mut d = p.dir(j);
+            for k in 0..3 {
+                if let Some(v) = self.series[i + k].predict(kind) {
+                    d[k] = v;
+                }
+            }
+            if let Some(d) = d.try_normalize() {
+                p.set_dir(j, d);
+            }
+        }
+        p
+    }
+
+    fn radius(&self, c: Cylinder) -> f64 {
+        self.profile.radius(c) + self.params.tolerance_mm
+    }
+
+    /// Gathers the voxels any candidate of a cylinder can reach: within its
+    /// radius plus `reach` of the segment from `a` to `b`.
+    fn gather(&mut self, hull: &Hull, a: DVec3, b: DVec3, radius: f64, reach: f64, torso: Option<(DVec3, DVec3, f64)>) {
+        let mut probe = std::mem::take(&mut self.probe);
+        gather_segment(&mut probe, hull, a, b, radius, reach, torso, 1);
+        self.probe = probe;
+    }
+
+    /// The search objective: eq 8, less the core penalty. `r` includes the tolerance.
+    fn score(&self, start: DVec3, dir: DVec3, len: f64, r: f64) -> (f64, u32) {
+        score_on(&self.probe, &self.params, start, dir, len, r)
+    }
+}
+
+/// Gathers into `probe` the voxels within `radius + reach` of the segment
+/// `a`–`b` (one in `stride`), except those inside the `torso` cylinder.
+#[allow(clippy::too_many_arguments)]
+fn gather_segment(probe: &mut LocalPoints, hull: &Hull, a: DVec3, b: DVec3, radius: f64, reach: f64, torso: Option<(DVec3, DVec3, f64)>, stride: usize) {
+    {
+        let centre = (a + b) * 0.5;
+        let half = (b - a).length() * 0.5;
+        let seg = b - a;
+        let len2 = seg.length_squared().max(1e-9);
+        let lim = radius + reach;
+        let lim2 = lim * lim;
+        let (a32, seg32) = (a.as_vec3(), seg.as_vec3());
+        let torso32 = torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32));
+        probe.gather_every(hull, centre.as_vec3(), (half + lim) as f32, stride, |p: Vec3| {
+            let q = p - a32;
+            let t = (q.dot(seg32) / len2 as f32).clamp(0.0, 1.0);
+            let off = q - seg32 * t;
+            if off.length_squared() as f64 > lim2 {
+                return true;
+            }
+            if let Some((s, d, r2)) = torso32 {
+                let w = p - s;
+                let tt = w.dot(d);
+                if tt > 0.0 && (w - d * tt).length_squared() < r2 {
+                    return true;
+                }
+            }
+            false
+        });
+    }
+}
+
+/// The search objective on a probe, and the eq 8 count. `r` includes the tolerance.
+fn score_on(probe: &LocalPoints, params: &TrackParams, start: DVec3, dir: DVec3, len: f64, r: f64) -> (f64, u32) {
+    let s = start.as_vec3() - probe.anchor;
+    let radius = r - params.tolerance_mm;
+    match params.fitness {
+        Fitness::Count => {
+            let core = (radius * params.core_fraction).max(0.0);
+            let (n, c) = probe.count_cylinder_core(s, dir.as_vec3(), len as f32, r as f32, core as f32);
+            (n as f64 - params.core_penalty * c as f64, n)
+        }
+        Fitness::Shell => {
+            let w = (radius * params.shell_fraction).max(2.0 * params.tolerance_mm);
+            let (sc, n) = probe.shell_score(s, dir.as_vec3(), len as f32, radius as f32, w as f32, params.core_penalty as f32, params.tolerance_mm as f32);
+            (sc as f64, n)
+        }
+    }
+}
+
+/// The objective a search maximises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fitness {
+    /// Eq 8: voxels inside the cylinder (radius + tolerance), less the core penalty.
+    Count,
+    /// Voxels weighted by how close they lie to the cylinder's surface, less
+    /// the core penalty: eq 8 restricted to a shell around the surface.
+    Shell,
+}
+
+impl Tracker {
+
+    /// Steps 2–3 for one cylinder: searches the cylinder rotation around the
+    /// predicted direction and returns the best direction and its eq 8 count.
+    /// `penalty` scores a candidate direction (0 when allowed).
+    fn search_direction(&self, start: DVec3, pred: DVec3, len: f64, r: f64, ext: f64, penalty: &dyn Fn(DVec3) -> f64) -> (DVec3, u32) {
+        let (e1, e2) = basis(pred);
+        let step0 = (self.params.step_deg * self.widen).to_radians();
+        let min_step = self.params.min_step_deg.to_radians();
+        // Turning away from the prediction costs a little, relative to the
+        // fit there: 5 % of it at 20° (ties and flat optima stay put).
+        let reference = self.score(start - pred * ext, pred, len + ext, r).0.abs().max(1.0);
+        let dev_cost = |a: f64, b: f64| reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2);
+        let eval = |a: f64, b: f64| -> (f64, u32, DVec3) {
+            let d = tilt(pred, e1, e2, a, b);
+            let (sc, c) = self.score(start - d * ext, d, len + ext, r);
+            (sc - dev_cost(a, b) - reference * penalty(d), c, d)
+        };
+        let mut best = (0.0, 0.0, eval(0.0, 0.0));
+        for i in -2..=2 {
+            for k in -2..=2 {
+                if i == 0 && k == 0 {
+                    continue;
+                }
+                let (a, b) = (i as f64 * step0, k as f64 * step0);
+                let e = eval(a, b);
+                if e.0 > best.2 .0 {
+                    best = (a, b, e);
+                }
+            }
+        }
+        let mut step = step0 / 2.0;
+        while step >= min_step {
+            let mut moved = false;
+            for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
+                let e = eval(a, b);
+                if e.0 > best.2 .0 {
+                    best = (a, b, e);
+                    moved = true;
+                }
+            }
+            if !moved {
+                step /= 2.0;
+            }
+        }
+        // Through the cylinder's own parameters (eqs 6–7), as the paper does.
+        let (theta, psi) = crate::body::angles(best.2 .2);
+        let (alpha, beta) = cylinder_from_skeleton(theta, psi);
+        let (theta, psi) = skeleton_from_cylinder(alpha, beta);
+        (direction(theta, psi), best.2 .1)
+    }
+
+    /// One hierarchical pass (steps 2–4 for every joint, root first) from
+    /// `pred`. The root is placed with the cylinders in `root_parts` (and the
+    /// head); `scale` shrinks every search range (a refining pass).
+    fn fit_pass(&mut self, hull: &Hull, pred: State, root_parts: &[Cylinder], scale: f64) -> (State, [u32; 12], u32) {
+        let lengths = self.profile.lengths;
+        let predicted = pred.positions(&lengths);
+        let mut s = pred;
+        let tol = self.params.tolerance_mm;
+        let saved_widen = self.widen;
+        self.widen *= scale;
+        let widen = self.widen;
+        let mut fitness = [0u32; 12];
+        let l = |j: Joint| lengths.get(j);
+
+        // --- Root: the whole predicted body, translated (all 12 cylinders and
+        // the head on a subsample: the legs and the head pin the height).
+        let reach_root = self.params.root_step_mm * 4.0 * widen;
+        let torso_r = self.radius(Cylinder::Torso);
+        let head_r = self.profile.head_radius + tol;
+        let mut probes = std::mem::take(&mut self.root_probes);
+        probes.resize_with(13, LocalPoints::default);
+        for &c in root_parts {
+            let a = predicted.get(c.parent()) - pred.dir(c.child()) * self.extension(c);
+            gather_segment(&mut probes[c.index()], hull, a, predicted.get(c.child()), self.radius(c), reach_root, None, 3);
+        }
+        let head0 = predicted.get(Joint::Head);
+        gather_segment(&mut probes[12], hull, head0, head0, head_r, reach_root, None, 3);
+        let lowest = [Joint::LFoot, Joint::RFoot, Joint::LAnkle, Joint::RAnkle].iter().map(|j| predicted.get(*j).z).fold(f64::MAX, f64::min);
+        let floor_z = self.params.bounds_mm.map(|b| b.0.z).unwrap_or(f64::MIN);
+        let root_score = |t: &Self, delta: DVec3| -> f64 {
+            let mut sc = 0.0;
+            for &c in root_parts {
+                let d = pred.dir(c.child());
+                let e = t.extension(c);
+                sc += score_on(&probes[c.index()], &t.params, predicted.get(c.parent()) + delta - d * e, d, l(c.child()) + e, t.radius(c)).0;
+            }
+            let hc = (head0 + delta).as_vec3() - probes[12].anchor;
+            sc += probes[12].count_sphere(hc, head_r as f32) as f64;
+            // Feet do not go through the floor.
+            let below = floor_z - (lowest + delta.z);
+            if below > 0.0 {
+                sc -= 10.0 * below;
+            }
+            sc
+        };
+        let mut delta = DVec3::ZERO;
+        let mut best = root_score(self, delta);
+        let mut step = self.params.root_step_mm * widen;
+        while step >= 1.0 {
+            let mut moved = false;
+            for d in [DVec3::X, -DVec3::X, DVec3::Y, -DVec3::Y, DVec3::Z, -DVec3::Z] {
+                let cand = delta + d * step;
+                let sc = root_score(self, cand) - 1e-3 * cand.length();
+                if sc > best {
+                    best = sc;
+                    delta = cand;
+                    moved = true;
+                }
+            }
+            if !moved {
+                step /= 2.0;
+            }
+        }
+        self.root_probes = probes;
+        let mut root = pred.root + delta;
+        if let Some((lo, hi)) = self.params.bounds_mm {
+            root = root.clamp(lo, hi);
+        }
+        s.root = root;
+
+        // --- Torso (breast).
+        let (d, f) = self.search_limb_ext(hull, root, pred.dir(Joint::Breast), l(Joint::Breast), torso_r, self.extension(Cylinder::Torso), None, &|_| 0.0);
+        s.set_dir(Joint::Breast, d);
+        fitness[Cylinder::Torso.index()] = f;
+        let spine = d;
+        self.fix_girdles(&mut s);
+        let pred = {
+            // The girdles follow the torso before they twist.
+            let mut p = pred;
+            for j in [Joint::LShoulder, Joint::RShoulder, Joint::LHip, Joint::RHip] {
+                p.set_dir(j, s.dir(j));
+            }
+            p
+        };
+        let torso_excl = self.params.exclude_torso.then(|| (root, spine, self.profile.radius(Cylinder::Torso)));
+
+        // --- Hips: a rigid pair turning about the spine, to the pelvis's
+        // widest axis, or fitted by the thighs when the pelvis is round.
+        let reach = (l(Joint::LKnee) * (2.0 * self.params.step_deg * widen).to_radians().sin()).max(30.0) + 20.0;
+        let thigh_r = self.radius(Cylinder::LThigh);
+        let lt = l(Joint::Breast);
+        let rt = self.profile.radius(Cylinder::Torso);
+        if let Some(phi) = self.girdle_twist(hull, root + spine * 0.02 * lt, spine, 0.06 * lt, 1.6 * rt, pred.dir(Joint::LHip)) {
+            let q = DQuat::from_axis_angle(spine, phi);
+            s.set_dir(Joint::LHip, q * pred.dir(Joint::LHip));
+            s.set_dir(Joint::RHip, q * pred.dir(Joint::RHip));
+        } else {
+            let a = root;
+            let b = root - DVec3::Z * l(Joint::LKnee);
+            self.gather(hull, a + (a - b) * 0.1, b, thigh_r + l(Joint::LHip), reach, torso_excl);
+            let twist_score = |t: &Self, phi: f64| -> f64 {
+                let q = DQuat::from_axis_angle(spine, phi);
+                let mut sc = 0.0;
+                for (hip, knee) in [(Joint::LHip, Joint::LKnee), (Joint::RHip, Joint::RKnee)] {
+                    let hp = root + q * pred.dir(hip) * l(hip);
+                    sc += t.score(hp, pred.dir(knee), l(knee), thigh_r).0;
+                }
+                sc - 0.01 * phi.to_degrees().powi(2)
+            };
+            let phi = search_1d(|phi| twist_score(self, phi), (4.0 * widen).to_radians(), 0.5f64.to_radians());
+            let q = DQuat::from_axis_angle(spine, phi);
+            s.set_dir(Joint::LHip, q * pred.dir(Joint::LHip));
+            s.set_dir(Joint::RHip, q * pred.dir(Joint::RHip));
+        }
+        let mut pos = s.positions(&lengths);
+        // Forward of the pelvis, for the knee limit.
+        let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip)).cross(spine).normalize_or(DVec3::X);
+
+        // --- Legs.
+        for (hip, knee, ankle, foot, ct, cs, cf) in [
+            (Joint::LHip, Joint::LKnee, Joint::LAnkle, Joint::LFoot, Cylinder::LThigh, Cylinder::LShank, Cylinder::LFoot),
+            (Joint::RHip, Joint::RKnee, Joint::RAnkle, Joint::RFoot, Cylinder::RThigh, Cylinder::RShank, Cylinder::RFoot),
+        ] {
+            let hp = pos.get(hip);
+            let (d, f) = self.search_limb(hull, hp, pred.dir(knee), l(knee), self.radius(ct), torso_excl, &|_| 0.0);
+            s.set_dir(knee, d);
+            fitness[ct.index()] = f;
+            let kp = hp + d * l(knee);
+            let thigh = d;
+            // A knee bends backwards only (penalty relative to the fit).
+            let knee_limit = move |sh: DVec3| {
+                let fwd = (sh - thigh).dot(pelvis_fwd);
+                if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 }
+            };
+            let (d, f) = self.search_limb(hull, kp, pred.dir(ankle), l(ankle), self.radius(cs), None, &knee_limit);
+            s.set_dir(ankle, d);
+            fitness[cs.index()] = f;
+            let ap = kp + d * l(ankle);
+            let (d, f) = self.search_limb(hull, ap, pred.dir(foot), l(foot), self.radius(cf), None, &|_| 0.0);
+            s.set_dir(foot, d);
+            fitness[cf.index()] = f;
+        }
+        pos = s.positions(&lengths);
+
+        // --- Neck and head.
+        let bp = pos.get(Joint::Breast);
+        let (d, f) = self.search_limb(hull, bp, pred.dir(Joint::Neck), l(Joint::Neck), self.radius(Cylinder::Neck), None, &|_| 0.0);
+        s.set_dir(Joint::Neck, d);
+        fitness[Cylinder::Neck.index()] = f;
+        let np = bp + d * l(Joint::Neck);
+        let head_len = l(Joint::Head);
+        self.gather(hull, np, np + pred.dir(Joint::Head) * head_len, head_r, head_len + 20.0 * widen, None);
+        let head_score = |t: &Self, d: DVec3| {
+            let c = (np + d * head_len).as_vec3() - t.probe.anchor;
+            t.probe.count_sphere(c, head_r as f32)
+        };
+        let hd = search_sphere_dir(|d| head_score(self, d) as f64, pred.dir(Joint::Head), (self.params.step_deg * 2.0 * widen).to_radians(), self.params.min_step_deg.to_radians());
+        s.set_dir(Joint::Head, hd);
+        let head_fitness = head_score(self, hd);
+
+        // --- Shoulders: a rigid pair about the spine, to the chest's widest
+        // axis, or fitted by the upper arms when the chest is round.
+        if let Some(phi) = self.girdle_twist(hull, bp - spine * 0.15 * lt, spine, 0.08 * lt, 1.6 * rt, pred.dir(Joint::LShoulder)) {
+            let q = DQuat::from_axis_angle(spine, phi);
+            s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
+            s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
+        } else {
+            let arm_r = self.radius(Cylinder::LUpperArm);
+            let reach = l(Joint::LElbow) * 0.5 + 40.0 * widen;
+            self.gather(hull, bp + pred.dir(Joint::LShoulder) * l(Joint::LShoulder), bp + pred.dir(Joint::RShoulder) * l(Joint::RShoulder), arm_r + l(Joint::LElbow), reach, torso_excl);
+            let twist_score = |t: &Self, phi: f64| -> f64 {
+                let q = DQuat::from_axis_angle(spine, phi);
+                let mut sc = 0.0;
+                for (sh, el) in [(Joint::LShoulder, Joint::LElbow), (Joint::RShoulder, Joint::RElbow)] {
+                    let p = bp + q * pred.dir(sh) * l(sh);
+                    sc += t.score(p, pred.dir(el), l(el), arm_r).0;
+                }
+                sc - 0.01 * phi.to_degrees().powi(2)
+            };
+            let phi = search_1d(|phi| twist_score(self, phi), (4.0 * widen).to_radians(), 0.5f64.to_radians());
+            let q = DQuat::from_axis_angle(spine, phi);
+            s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
+            s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
+        }
+        pos = s.positions(&lengths);
+        for (sh, el, ha, cu, cf) in [
+            (Joint::LShoulder, Joint::LElbow, Joint::LHand, Cylinder::LUpperArm, Cylinder::LForearm),
+            (Joint::RShoulder, Joint::RElbow, Joint::RHand, Cylinder::RUpperArm, Cylinder::RForearm),
+        ] {
+            let sp = pos.get(sh);
+            let (d, f) = self.search_limb(hull, sp, pred.dir(el), l(el), self.radius(cu), torso_excl, &|_| 0.0);
+            s.set_dir(el, d);
+            fitness[cu.index()] = f;
+            let ep = sp + d * l(el);
+            let (d, f) = self.search_limb(hull, ep, pred.dir(ha), l(ha), self.radius(cf), torso_excl, &|_| 0.0);
+            s.set_dir(ha, d);
+            fitness[cf.index()] = f;
+        }
+
+        self.widen = saved_widen;
+        (s, fitness, head_fitness)
+    }
+
+    /// Tracks one frameset's hull: a pass from the prediction with the root
+    /// placed by the slow parts (torso, neck, head, thighs), then a refining
+    /// pass from that result with every part.
+    pub fn track(&mut self, hull: &Hull) -> TrackOutput {
+        let lengths = self.profile.lengths;
+        let pred = self.predict();
+        let predicted = pred.positions(&lengths);
+        let core = [Cylinder::Torso, Cylinder::Neck, Cylinder::LThigh, Cylinder::RThigh];
+        let (s1, _, _) = self.fit_pass(hull, pred, &core, 1.0);
+        let (s, fitness, head_fitness) = self.fit_pass(hull, s1, &Cylinder::ALL, 0.5);
+        // --- Step 5 and loss detection.
+        self.state = s;
+        self.push_state();
+        let total: f64 = fitness.iter().map(|v| *v as f64).sum::<f64>() + head_fitness as f64;
+        let reference = median(&self.history);
+        let lost = self.history.len() >= 10 && total < 0.5 * reference;
+        if lost {
+            self.lost_frames += 1;
+            self.widen = (1.0 + self.lost_frames as f64 * 0.5).min(3.0);
+            // Do not extrapolate a failing fit: predict "stay" until it recovers.
+            for series in &mut self.series {
+                series.clear();
+            }
+            self.push_state();
+        } else {
+            self.lost_frames = 0;
+            self.widen = 1.0;
+            self.history.push(total);
+            if self.history.len() > 60 {
+                self.history.remove(0);
+            }
+        }
+        TrackOutput { state: s, joints: s.positions(&lengths), predicted, fitness, head_fitness, lost }
+    }
+
+    /// The twist about `spine` that turns `left` (a girdle's left half) onto
+    /// the widest axis of the body's cross-section around `centre`
+    /// (`half_height` thick, within `radius`): the principal axis of the
+    /// slice's surface voxels. `None` when the slice is round or empty.
+    fn girdle_twist(&mut self, hull: &Hull, centre: DVec3, spine: DVec3, half_height: f64, radius: f64, left: DVec3) -> Option<f64> {
+        let (e1, e2) = basis(spine);
+        self.probe.gather(hull, centre.as_vec3(), (half_height.hypot(radius)) as f32, |_| false);
+        let (mut sxx, mut sxy, mut syy, mut n) = (0.0, 0.0, 0.0, 0usize);
+        for p in self.probe.points() {
+            let q = p.as_dvec3() - centre;
+            if q.dot(spine).abs() > half_height {
+                continue;
+            }
+            let (x, y) = (q.dot(e1), q.dot(e2));
+            if x * x + y * y > radius * radius {
+                continue;
+            }
+            sxx += x * x;
+            sxy += x * y;
+            syy += y * y;
+            n += 1;
+        }
+        if n < 50 {
+            return None;
+        }
+        let tr = sxx + syy;
+        let det = sxx * syy - sxy * sxy;
+        let disc = (tr * tr / 4.0 - det).max(0.0).sqrt();
+        let (l1, l2) = (tr / 2.0 + disc, tr / 2.0 - disc);
+        if l1 < 1.3 * l2.max(1e-9) {
+            return None;
+        }
+        let ang = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+        let axis = e1 * ang.cos() + e2 * ang.sin();
+        // The girdle's own lateral direction, perpendicular to the spine.
+        let lat = (left - spine * left.dot(spine)).normalize_or(e1);
+        let axis = if axis.dot(lat) < 0.0 { -axis } else { axis };
+        let phi = lat.cross(axis).dot(spine).atan2(lat.dot(axis));
+        let limit = (30.0 * self.widen).to_radians();
+        (phi.abs() <= limit).then_some(phi)
+    }
+
+    /// Diagnostics: the per-part scores with the whole `state` shifted up by each of `dz`.
+    pub fn root_profile(&mut self, hull: &Hull, state: &State, dz: &[f64]) -> Vec<[f64; 13]> {
+        let lengths = self.profile.lengths;
+        let p = state.positions(&lengths);
+        let mut probe = LocalPoints::default();
+        let mut out = Vec::new();
+        for z in dz {
+            let mut row = [0.0; 13];
+            for c in Cylinder::ALL {
+                gather_segment(&mut probe, hull, p.get(c.parent()), p.get(c.child()), self.radius(c), 80.0, None, 1);
+                let d = DVec3::Z * *z;
+                row[c.index()] = score_on(&probe, &self.params, p.get(c.parent()) + d, state.dir(c.child()), lengths.get(c.child()), self.radius(c)).0;
+            }
+            let hr = self.profile.head_radius + self.params.tolerance_mm;
+            gather_segment(&mut probe, hull, p.get(Joint::Head), p.get(Joint::Head), hr, 80.0, None, 1);
+            row[12] = probe.count_sphere((p.get(Joint::Head) + DVec3::Z * *z).as_vec3() - probe.anchor, hr as f32) as f64;
+            out.push(row);
+        }
+        out
+    }
+
+    /// How far a cylinder reaches behind its parent joint, mm.
+    fn extension(&self, c: Cylinder) -> f64 {
+        match c {
+            Cylinder::Torso => self.params.pelvis_extension * self.profile.length(Joint::Breast),
+            _ => 0.0,
+        }
+    }
+
+    /// Gathers a limb's probe and searches its direction.
+    #[allow(clippy::too_many_arguments)]
+    fn search_limb(&mut self, hull: &Hull, start: DVec3, pred: DVec3, len: f64, r: f64, exclude: Option<(DVec3, DVec3, f64)>, penalty: &dyn Fn(DVec3) -> f64) -> (DVec3, u32) {
+        self.search_limb_ext(hull, start, pred, len, r, 0.0, exclude, penalty)
+    }
+
+    /// As [`Self::search_limb`] for a cylinder reaching `ext` behind its start.
+    #[allow(clippy::too_many_arguments)]
+    fn search_limb_ext(&mut self, hull: &Hull, start: DVec3, pred: DVec3, len: f64, r: f64, ext: f64, exclude: Option<(DVec3, DVec3, f64)>, penalty: &dyn Fn(DVec3) -> f64) -> (DVec3, u32) {
+        let sweep = (2.5 * self.params.step_deg * self.widen).to_radians().min(PI / 2.0);
+        let reach = (len + ext) * sweep.sin() + 10.0;
+        self.gather(hull, start - pred * ext, start + pred * len, r, reach, exclude);
+        self.search_direction(start, pred, len, r, ext, penalty)
+    }
+}
+
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[s.len() / 2]
+}
+
+/// Maximises `f` over an angle: a grid of ±4 steps, then halving steps.
+fn search_1d(f: impl Fn(f64) -> f64, step0: f64, min_step: f64) -> f64 {
+    let mut best = (0.0, f(0.0));
+    for i in -4..=4 {
+        if i == 0 {
+            continue;
+        }
+        let x = i as f64 * step0;
+        let v = f(x);
+        if v > best.1 {
+            best = (x, v);
+        }
+    }
+    let mut step = step0 / 2.0;
+    while step >= min_step {
+        let mut moved = false;
+        for x in [best.0 + step, best.0 - step] {
+            let v = f(x);
+            if v > best.1 {
+                best = (x, v);
+                moved = true;
+            }
+        }
+        if !moved {
+            step /= 2.0;
+        }
+    }
+    best.0
+}
+
+/// Maximises `f` over directions near `pred` (pattern search on the tangent plane).
+fn search_sphere_dir(f: impl Fn(DVec3) -> f64, pred: DVec3, step0: f64, min_step: f64) -> DVec3 {
+    let (e1, e2) = basis(pred);
+    let mut best = (0.0, 0.0, f(pred));
+    let mut step = step0;
+    while step >= min_step {
+        let mut moved = false;
+        for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+            let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
+            let v = f(tilt(pred, e1, e2, a, b)) - 0.001 * (a * a + b * b) * (180.0 / PI).powi(2);
+            if v > best.2 {
+                best = (a, b, v);
+                moved = true;
+            }
+        }
+        if !moved {
+            step /= 2.0;
+        }
+    }
+    tilt(pred, e1, e2, best.0, best.1)
+}
