@@ -27,7 +27,10 @@ pub fn quantile(v: &[f64], q: f64) -> f64 {
 
 impl Quantiles {
     pub fn of(v: &[f64]) -> Self {
-        Self { p50: quantile(v, 0.5), p99: quantile(v, 0.99) }
+        Self {
+            p50: quantile(v, 0.5),
+            p99: quantile(v, 0.99),
+        }
     }
 }
 
@@ -86,14 +89,26 @@ impl AccuracyMeter {
             per_joint_mm: Joint::ALL
                 .iter()
                 .zip(&self.per_joint)
-                .map(|(j, v)| (j.name().to_string(), v.iter().sum::<f64>() / v.len().max(1) as f64))
+                .map(|(j, v)| {
+                    (
+                        j.name().to_string(),
+                        v.iter().sum::<f64>() / v.len().max(1) as f64,
+                    )
+                })
                 .collect(),
         }
     }
 }
 
 /// The joints the paper's Table I lists.
-pub const TABLE1_JOINTS: [Joint; 6] = [Joint::Breast, Joint::Neck, Joint::LShoulder, Joint::LElbow, Joint::LHip, Joint::LKnee];
+pub const TABLE1_JOINTS: [Joint; 6] = [
+    Joint::Breast,
+    Joint::Neck,
+    Joint::LShoulder,
+    Joint::LElbow,
+    Joint::LHip,
+    Joint::LKnee,
+];
 
 /// Relative prediction errors in the form of Table I: |prediction − actual| /
 /// |actual| per x and y coordinate, with coordinates measured from the
@@ -116,7 +131,12 @@ pub struct PredictionMeter {
 }
 
 impl PredictionMeter {
-    pub fn add(&mut self, predicted: &JointPositions, actual: &JointPositions, origin: glam::DVec3) {
+    pub fn add(
+        &mut self,
+        predicted: &JointPositions,
+        actual: &JointPositions,
+        origin: glam::DVec3,
+    ) {
         for j in TABLE1_JOINTS {
             let p = predicted.get(j) - origin;
             let a = actual.get(j) - origin;
@@ -136,7 +156,11 @@ impl PredictionMeter {
             mean: mean(&self.rel),
             max: self.rel.iter().cloned().fold(0.0, f64::max),
             mean_abs_mm: mean(&self.abs),
-            per_joint: self.per.iter().map(|(k, (x, y))| (k.clone(), [mean(x), mean(y)])).collect(),
+            per_joint: self
+                .per
+                .iter()
+                .map(|(k, (x, y))| (k.clone(), [mean(x), mean(y)]))
+                .collect(),
         }
     }
 }

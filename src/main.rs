@@ -50,6 +50,10 @@ enum Cmd {
         /// Seconds after the first person frameset (the T-pose) that are not scored.
         #[arg(long, default_value_t = 1.5)]
         skip_s: f64,
+        /// Save the body profile measured from the T-pose (load it later with
+        /// `[track] profile = FILE`).
+        #[arg(long)]
+        save_profile: Option<PathBuf>,
     },
     /// Carve one frameset of a session into a PLY point cloud of surface voxels.
     Carve {
@@ -99,7 +103,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             println!("ok");
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Replay { session, config, fast, poses, report, skip_s } => {
+        Cmd::Replay {
+            session,
+            config,
+            fast,
+            poses,
+            report,
+            skip_s,
+            save_profile,
+        } => {
             let cfg = match &config {
                 Some(p) => Config::load(p)?,
                 None => Config::embedded(),
@@ -108,8 +120,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Some(p) => Some(voxcap::body::BodyProfile::load(p).map_err(anyhow::Error::msg)?),
                 None => None,
             };
-            let opts = voxcap::replay::ReplayOptions { fast, poses, report, skip_s, profile };
+            let opts = voxcap::replay::ReplayOptions {
+                fast,
+                poses,
+                report,
+                skip_s,
+                profile,
+            };
             let r = voxcap::replay::replay(&session, &cfg, &opts)?;
+            if let Some(path) = &save_profile {
+                let p = r.profile.as_ref().ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "no T-pose was found in {}: no profile to save",
+                        session.display()
+                    )
+                })?;
+                p.save(path)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            }
             println!("{}", serde_json::to_string_pretty(&r)?);
             Ok(ExitCode::SUCCESS)
         }

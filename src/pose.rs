@@ -35,10 +35,27 @@ impl Pose {
         let angles = Joint::ALL
             .iter()
             .skip(1)
-            .map(|j| (j.name().to_string(), [out.state.theta[j.index()], out.state.psi[j.index()]]))
+            .map(|j| {
+                (
+                    j.name().to_string(),
+                    [out.state.theta[j.index()], out.state.psi[j.index()]],
+                )
+            })
             .collect();
-        let mut fitness: BTreeMap<String, u32> = Cylinder::ALL.iter().map(|c| (c.name().to_string(), out.fitness[c.index()])).collect();
+        let mut fitness: BTreeMap<String, u32> = Cylinder::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), out.fitness[c.index()]))
+            .collect();
         fitness.insert("head".into(), out.head_fitness);
-        Self { pulse, t_us, joints: out.joints, angles, fitness, cameras, lost: out.lost, latency_ms: None }
+        Self {
+            pulse,
+            t_us,
+            joints: out.joints,
+            angles,
+            fitness,
+            cameras,
+            lost: out.lost,
+            latency_ms: None,
+        }
     }
 }

@@ -7,7 +7,7 @@
 
 use crate::evaluate::{AccuracyMeter, PredictionMeter, Quantiles};
 use crate::pose::Pose;
-use crate::reconstruct::{background_from_session, Reconstructor};
+use crate::reconstruct::{Reconstructor, background_from_session};
 use crate::track::init::{fit_tpose, initial_state};
 use crate::track::predict::PredictorKind;
 use crate::track::{TrackParams, Tracker};
@@ -97,25 +97,39 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     let volume = cfg.volume;
     let bg = background_from_session(&r, &cfg.raw.silhouette)?;
     let mut rec = Reconstructor::new(&rig, &volume, &cfg.raw.silhouette, &cfg.raw.carve, bg)?;
-    let truth: BTreeMap<u64, voxcap_core::skeleton::JointPositions> = r.read_truth()?.into_iter().map(|t| (t.pulse, t.joints)).collect();
+    let truth: BTreeMap<u64, voxcap_core::skeleton::JointPositions> = r
+        .read_truth()?
+        .into_iter()
+        .map(|t| (t.pulse, t.joints))
+        .collect();
     let first_truth_pulse = truth.keys().next().copied();
     let rate = rig.rate_hz;
     let start_index = (r.manifest().background_framesets as usize).min(r.len());
     let n = rig.cameras.len();
     let ids: Vec<String> = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let mut poses_out = match &opts.poses {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?)),
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+        )),
         None => None,
     };
     let mut buffers: Vec<Vec<u8>> = vec![Vec::new(); n];
     let mut scratch: Vec<Vec<u8>> = vec![Vec::new(); n];
     let mut present = vec![false; n];
     let mut tracker: Option<Tracker> = None;
-    let mut report = Report { session: dir.display().to_string(), ..Default::default() };
-    let (mut dec_ms, mut sil_ms, mut carve_ms, mut track_ms, mut total_ms, mut lat_ms) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut report = Report {
+        session: dir.display().to_string(),
+        ..Default::default()
+    };
+    let (mut dec_ms, mut sil_ms, mut carve_ms, mut track_ms, mut total_ms, mut lat_ms) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
     let mut voxels = Vec::new();
     let mut acc = AccuracyMeter::default();
-    let (mut pm_used, mut pm_gm, mut pm_cv) = (PredictionMeter::default(), PredictionMeter::default(), PredictionMeter::default());
+    let (mut pm_used, mut pm_gm, mut pm_cv) = (
+        PredictionMeter::default(),
+        PredictionMeter::default(),
+        PredictionMeter::default(),
+    );
     let params = track_params(cfg, volume.voxel_mm);
     let used_kind = params.predictor;
     let wall = Instant::now();
@@ -156,12 +170,21 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         let i = start_index + idx;
         let arrival = Duration::from_secs_f64(idx as f64 / rate);
         let t0 = Instant::now();
-        buffers.par_iter_mut().zip(scratch.par_iter_mut()).zip(present.par_iter_mut()).enumerate().try_for_each(|(c, ((b, s), p))| -> anyhow::Result<()> {
-            *p = r.read_frame(i, c as u16, s, b)?;
-            Ok(())
-        })?;
+        buffers
+            .par_iter_mut()
+            .zip(scratch.par_iter_mut())
+            .zip(present.par_iter_mut())
+            .enumerate()
+            .try_for_each(|(c, ((b, s), p))| -> anyhow::Result<()> {
+                *p = r.read_frame(i, c as u16, s, b)?;
+                Ok(())
+            })?;
         let t1 = Instant::now();
-        let frames: Vec<Option<&[u8]>> = buffers.iter().zip(&present).map(|(b, p)| p.then_some(b.as_slice())).collect();
+        let frames: Vec<Option<&[u8]>> = buffers
+            .iter()
+            .zip(&present)
+            .map(|(b, p)| p.then_some(b.as_slice()))
+            .collect();
         rec.process(&frames)?;
         let fs = r.frameset(i);
         let hull = &rec.hull;
@@ -169,8 +192,12 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         let t2 = Instant::now();
         if tracker.is_none() {
             let init = match &opts.profile {
-                Some(p) => fit_tpose(hull, volume.voxel_mm).ok().map(|f| (p.clone(), initial_state(&f))),
-                None => fit_tpose(hull, volume.voxel_mm).ok().map(|f| (f.profile.clone(), initial_state(&f))),
+                Some(p) => fit_tpose(hull, volume.voxel_mm)
+                    .ok()
+                    .map(|f| (p.clone(), initial_state(&f))),
+                None => fit_tpose(hull, volume.voxel_mm)
+                    .ok()
+                    .map(|f| (f.profile.clone(), initial_state(&f))),
             };
             if let Some((profile, state)) = init {
                 report.init_frameset = Some(i);
@@ -178,8 +205,12 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                 tracker = Some(Tracker::new(profile, state, params.clone()));
             }
         } else if let Some(t) = tracker.as_mut() {
-            let gm = t.predict_with(PredictorKind::Gm11).positions(&t.profile().lengths);
-            let cv = t.predict_with(PredictorKind::ConstantVelocity).positions(&t.profile().lengths);
+            let gm = t
+                .predict_with(PredictorKind::Gm11)
+                .positions(&t.profile().lengths);
+            let cv = t
+                .predict_with(PredictorKind::ConstantVelocity)
+                .positions(&t.profile().lengths);
             let out = t.track(hull);
             let t3 = Instant::now();
             track_ms.push((t3 - t2).as_secs_f64() * 1e3);
@@ -189,9 +220,18 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
             pm_used.add(&out.predicted, &out.joints, volume.min_mm);
             pm_gm.add(&gm, &out.joints, volume.min_mm);
             pm_cv.add(&cv, &out.joints, volume.min_mm);
-            let cams: Vec<String> = present.iter().zip(&ids).filter(|(p, _)| **p).map(|(_, id)| id.clone()).collect();
+            let cams: Vec<String> = present
+                .iter()
+                .zip(&ids)
+                .filter(|(p, _)| **p)
+                .map(|(_, id)| id.clone())
+                .collect();
             let mut pose = Pose::from_track(fs.pulse, fs.t_us, &out, cams);
-            let lat = if opts.fast { (t3 - t0).as_secs_f64() * 1e3 } else { (wall.elapsed().saturating_sub(arrival)).as_secs_f64() * 1e3 };
+            let lat = if opts.fast {
+                (t3 - t0).as_secs_f64() * 1e3
+            } else {
+                (wall.elapsed().saturating_sub(arrival)).as_secs_f64() * 1e3
+            };
             pose.latency_ms = Some(lat);
             lat_ms.push(lat);
             if let (Some(tp), Some(first)) = (truth.get(&fs.pulse), first_truth_pulse) {
@@ -238,7 +278,8 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         gm11_fallbacks: tracker.as_ref().map(|t| t.fallbacks()).unwrap_or(0),
     };
     if let Some(p) = &opts.report {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
     }
     Ok(report)
 }

@@ -15,7 +15,7 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
-use voxcap_core::skeleton::{BoneLengths, Joint, JointPositions, JOINT_COUNT};
+use voxcap_core::skeleton::{BoneLengths, JOINT_COUNT, Joint, JointPositions};
 
 /// The 12 cylinders, each from its parent joint to `child`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -71,7 +71,9 @@ impl Cylinder {
     }
 
     pub fn parent(self) -> Joint {
-        self.child().parent().expect("cylinder children are not the root")
+        self.child()
+            .parent()
+            .expect("cylinder children are not the root")
     }
 
     /// The cylinder ending at a joint, if any.
@@ -153,30 +155,50 @@ impl BodyProfile {
     /// Reads a profile file (JSON).
     pub fn load(path: &std::path::Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let p: BodyProfile = serde_json::from_str(&text).map_err(|e| format!("{}: line {} column {}: {e}", path.display(), e.line(), e.column()))?;
-        p.validate().map_err(|e| format!("{}: {e}", path.display()))?;
+        let p: BodyProfile = serde_json::from_str(&text).map_err(|e| {
+            format!(
+                "{}: line {} column {}: {e}",
+                path.display(),
+                e.line(),
+                e.column()
+            )
+        })?;
+        p.validate()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(p)
     }
 
     pub fn save(&self, path: &std::path::Path) -> std::io::Result<()> {
-        std::fs::write(path, serde_json::to_string_pretty(self).expect("profile serializes"))
+        std::fs::write(
+            path,
+            serde_json::to_string_pretty(self).expect("profile serializes"),
+        )
     }
 
     pub fn validate(&self) -> Result<(), String> {
         for j in Joint::ALL.into_iter().skip(1) {
             let l = self.length(j);
             if !(l.is_finite() && (1.0..=2000.0).contains(&l)) {
-                return Err(format!("bone {}: length {l} mm is not between 1 and 2000", j.name()));
+                return Err(format!(
+                    "bone {}: length {l} mm is not between 1 and 2000",
+                    j.name()
+                ));
             }
         }
         for c in Cylinder::ALL {
             let r = self.radius(c);
             if !(r.is_finite() && (1.0..=500.0).contains(&r)) {
-                return Err(format!("cylinder {}: radius {r} mm is not between 1 and 500", c.name()));
+                return Err(format!(
+                    "cylinder {}: radius {r} mm is not between 1 and 500",
+                    c.name()
+                ));
             }
         }
         if !(self.head_radius.is_finite() && (10.0..=300.0).contains(&self.head_radius)) {
-            return Err(format!("head radius {} mm is not between 10 and 300", self.head_radius));
+            return Err(format!(
+                "head radius {} mm is not between 10 and 300",
+                self.head_radius
+            ));
         }
         Ok(())
     }
@@ -195,7 +217,11 @@ pub struct State {
 impl State {
     /// From joint positions (angles of every bone).
     pub fn from_positions(p: &JointPositions) -> Self {
-        let mut s = State { root: p.get(Joint::Root), theta: [0.0; JOINT_COUNT], psi: [0.0; JOINT_COUNT] };
+        let mut s = State {
+            root: p.get(Joint::Root),
+            theta: [0.0; JOINT_COUNT],
+            psi: [0.0; JOINT_COUNT],
+        };
         for j in Joint::ALL.into_iter().skip(1) {
             let parent = j.parent().expect("non-root");
             let (t, ps) = angles(p.get(j) - p.get(parent));
@@ -274,7 +300,11 @@ mod tests {
             *l = 100.0 + i as f64 * 10.0;
         }
         let lengths = BoneLengths(lengths);
-        let mut s = State { root: DVec3::new(10.0, -20.0, 900.0), theta: [0.0; JOINT_COUNT], psi: [0.0; JOINT_COUNT] };
+        let mut s = State {
+            root: DVec3::new(10.0, -20.0, 900.0),
+            theta: [0.0; JOINT_COUNT],
+            psi: [0.0; JOINT_COUNT],
+        };
         for j in 1..JOINT_COUNT {
             s.theta[j] = 0.1 + j as f64 * 0.15;
             s.psi[j] = (j as f64 * 0.7).rem_euclid(TAU);
@@ -297,7 +327,20 @@ mod tests {
             assert_eq!(Cylinder::ending_at(c.child()), Some(c));
         }
         // Bones without a cylinder: the girdle (hips, shoulders) and the head's (a sphere).
-        let none: Vec<Joint> = Joint::ALL.into_iter().skip(1).filter(|j| Cylinder::ending_at(*j).is_none()).collect();
-        assert_eq!(none, vec![Joint::Head, Joint::LShoulder, Joint::RShoulder, Joint::LHip, Joint::RHip]);
+        let none: Vec<Joint> = Joint::ALL
+            .into_iter()
+            .skip(1)
+            .filter(|j| Cylinder::ending_at(*j).is_none())
+            .collect();
+        assert_eq!(
+            none,
+            vec![
+                Joint::Head,
+                Joint::LShoulder,
+                Joint::RShoulder,
+                Joint::LHip,
+                Joint::RHip
+            ]
+        );
     }
 }

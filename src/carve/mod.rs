@@ -946,8 +946,9 @@ impl Hull {
     }
 
     /// Calls `f` with every slice of surface points whose block meets the
-    /// box `[lo, hi]` (mm). Points in those blocks may lie slightly outside the box.
-    pub fn for_blocks_in(&self, lo: Vec3, hi: Vec3, mut f: impl FnMut(&[Vec3])) {
+    /// box `[lo, hi]` (mm), and the index of the slice's first point in
+    /// [`Self::surface_mm`]. Points in those blocks may lie slightly outside the box.
+    pub fn for_blocks_in(&self, lo: Vec3, hi: Vec3, mut f: impl FnMut(usize, &[Vec3])) {
         let Some(g) = self.grid else { return };
         if self.block_start.is_empty() {
             return;
@@ -974,7 +975,7 @@ impl Hull {
                 let s = self.block_start[row + x0] as usize;
                 let e = self.block_start[row + x1 + 1] as usize;
                 if e > s {
-                    f(&self.surface_mm[s..e]);
+                    f(s, &self.surface_mm[s..e]);
                 }
             }
         }

@@ -51,10 +51,15 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     let z_top = percentile(&mut zs, 0.999);
     let h = z_top as f64;
     if !(1000.0..2500.0).contains(&h) {
-        return Err(InitError::NotTPose(format!("the top of the body is at {h:.0} mm")));
+        return Err(InitError::NotTPose(format!(
+            "the top of the body is at {h:.0} mm"
+        )));
     }
     // Body axis: horizontal centroid of the abdomen band.
-    let band = |lo: f64, hi: f64| pts.iter().filter(move |p| (p.z as f64) >= lo * h && (p.z as f64) < hi * h);
+    let band = |lo: f64, hi: f64| {
+        pts.iter()
+            .filter(move |p| (p.z as f64) >= lo * h && (p.z as f64) < hi * h)
+    };
     let (mut cx, mut cy, mut n) = (0.0f64, 0.0f64, 0usize);
     for p in band(0.45, 0.62) {
         cx += p.x as f64;
@@ -67,9 +72,15 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     let axis = DVec3::new(cx / n as f64, cy / n as f64, 0.0);
     let hdist = |p: &Vec3| ((p.x as f64 - axis.x).powi(2) + (p.y as f64 - axis.y).powi(2)).sqrt();
     // The arms: voxels far from the axis in the upper body.
-    let arm: Vec<&Vec3> = pts.iter().filter(|p| (p.z as f64) > 0.65 * h && (p.z as f64) < 0.92 * h && hdist(p) > 0.2 * h).collect();
+    let arm: Vec<&Vec3> = pts
+        .iter()
+        .filter(|p| (p.z as f64) > 0.65 * h && (p.z as f64) < 0.92 * h && hdist(p) > 0.2 * h)
+        .collect();
     if arm.len() < 100 {
-        return Err(InitError::NotTPose(format!("only {} voxels in outstretched arms", arm.len())));
+        return Err(InitError::NotTPose(format!(
+            "only {} voxels in outstretched arms",
+            arm.len()
+        )));
     }
     // Lateral axis: principal horizontal direction of the arm voxels.
     let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
@@ -88,7 +99,9 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     let side_a = arm.iter().filter(|p| proj(p) > 0.0).count();
     let side_b = arm.len() - side_a;
     if side_a < 30 || side_b < 30 {
-        return Err(InitError::NotTPose(format!("outstretched arm voxels on one side only ({side_a} / {side_b})")));
+        return Err(InitError::NotTPose(format!(
+            "outstretched arm voxels on one side only ({side_a} / {side_b})"
+        )));
     }
     // Forward: the feet point forward of the shanks.
     let perp = DVec3::Z.cross(lateral);
@@ -103,7 +116,9 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     let (feet, nf) = mean_along(0.0, 0.03 * h);
     let (shank, ns) = mean_along(0.12 * h, 0.22 * h);
     if nf < 20 || ns < 20 {
-        return Err(InitError::NotTPose("no feet or shanks near the floor".into()));
+        return Err(InitError::NotTPose(
+            "no feet or shanks near the floor".into(),
+        ));
     }
     let forward = if feet >= shank { perp } else { -perp };
     // Left is Z × forward (right-handed, Z up).
@@ -119,7 +134,9 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     // Torso half-width just below the arms.
     let mut chest: Vec<f32> = pts
         .iter()
-        .filter(|p| (p.z as f64) > z_arm - 0.09 * h && (p.z as f64) < z_arm - 0.05 * h && hdist(p) < 0.2 * h)
+        .filter(|p| {
+            (p.z as f64) > z_arm - 0.09 * h && (p.z as f64) < z_arm - 0.05 * h && hdist(p) < 0.2 * h
+        })
         .map(|p| lat(p) as f32)
         .collect();
     let half_width = ((percentile(&mut chest, 0.98) - percentile(&mut chest, 0.02)) / 2.0) as f64;
@@ -129,7 +146,11 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     let mut widths: Vec<(f64, f64)> = Vec::new();
     let mut z = 0.38 * h;
     while z < 0.62 * h {
-        let mut lats: Vec<f32> = pts.iter().filter(|p| (p.z as f64) >= z && (p.z as f64) < z + step && hdist(p) < 0.2 * h).map(|p| lat(p) as f32).collect();
+        let mut lats: Vec<f32> = pts
+            .iter()
+            .filter(|p| (p.z as f64) >= z && (p.z as f64) < z + step && hdist(p) < 0.2 * h)
+            .map(|p| lat(p) as f32)
+            .collect();
         if lats.len() > 20 {
             let w = (percentile(&mut lats, 0.99) - percentile(&mut lats, 0.01)) as f64;
             widths.push((z + step / 2.0, w));
@@ -137,17 +158,37 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
         z += step;
     }
     if widths.len() < 5 {
-        return Err(InitError::NotTPose("no lower body between 0.38 and 0.62 of the stature".into()));
+        return Err(InitError::NotTPose(
+            "no lower body between 0.38 and 0.62 of the stature".into(),
+        ));
     }
     // Smooth over three bins, take the widest.
-    let smooth: Vec<(f64, f64)> = (1..widths.len() - 1).map(|i| (widths[i].0, (widths[i - 1].1 + widths[i].1 + widths[i + 1].1) / 3.0)).collect();
-    let hip_z = smooth.iter().cloned().fold((0.0, f64::MIN), |a, b| if b.1 > a.1 { b } else { a }).0;
+    let smooth: Vec<(f64, f64)> = (1..widths.len() - 1)
+        .map(|i| {
+            (
+                widths[i].0,
+                (widths[i - 1].1 + widths[i].1 + widths[i + 1].1) / 3.0,
+            )
+        })
+        .collect();
+    let hip_z = smooth
+        .iter()
+        .cloned()
+        .fold((0.0, f64::MIN), |a, b| if b.1 > a.1 { b } else { a })
+        .0;
     let crotch = hip_z - 0.05 * h;
     // Leg centre lines below the crotch.
     let leg_centre = |sign: f64, lo: f64, hi: f64| -> DVec3 {
-        let v: Vec<&Vec3> = pts.iter().filter(|p| (p.z as f64) >= lo && (p.z as f64) < hi && lat(p) * sign > 0.0 && hdist(p) < 0.2 * h).collect();
+        let v: Vec<&Vec3> = pts
+            .iter()
+            .filter(|p| {
+                (p.z as f64) >= lo && (p.z as f64) < hi && lat(p) * sign > 0.0 && hdist(p) < 0.2 * h
+            })
+            .collect();
         let n = v.len().max(1) as f64;
-        v.iter().fold(DVec3::ZERO, |a, p| a + DVec3::new(p.x as f64, p.y as f64, p.z as f64)) / n
+        v.iter().fold(DVec3::ZERO, |a, p| {
+            a + DVec3::new(p.x as f64, p.y as f64, p.z as f64)
+        }) / n
     };
     let up = DVec3::Z;
     let ankle_z = 0.045 * h;
@@ -177,7 +218,10 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
     let shoulder_off = (half_width + 0.006 * h).max(0.06 * h);
     let centre_top = DVec3::new(axis.x, axis.y, z_arm);
     let hand_len = 0.095 * h;
-    for (sign, sh, el, ha, tip) in [(1.0, Joint::LShoulder, Joint::LElbow, Joint::LHand, tip_l), (-1.0, Joint::RShoulder, Joint::RElbow, Joint::RHand, tip_r)] {
+    for (sign, sh, el, ha, tip) in [
+        (1.0, Joint::LShoulder, Joint::LElbow, Joint::LHand, tip_l),
+        (-1.0, Joint::RShoulder, Joint::RElbow, Joint::RHand, tip_r),
+    ] {
         let s = centre_top + lateral * sign * shoulder_off;
         let wrist = centre_top + lateral * (tip - sign * hand_len);
         j.set(sh, s);
@@ -205,7 +249,12 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
             Cylinder::LFoot | Cylinder::RFoot => 0.025 * h,
             _ => 0.025 * h,
         };
-        lp.gather(hull, ((a + b) * 0.5).as_vec3(), (len / 2.0 + 3.0 * expect) as f32, |_| false);
+        lp.gather(
+            hull,
+            ((a + b) * 0.5).as_vec3(),
+            (len / 2.0 + 3.0 * expect) as f32,
+            |_| false,
+        );
         let mut d: Vec<f32> = lp
             .points()
             .filter_map(|p| {
@@ -215,14 +264,34 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
                 (t > 0.25 * len && t < 0.75 * len && r < 2.5 * expect).then_some(r as f32)
             })
             .collect();
-        radii[c.index()] = if d.len() >= 10 { percentile(&mut d, 0.5) as f64 } else { expect };
+        radii[c.index()] = if d.len() >= 10 {
+            percentile(&mut d, 0.5) as f64
+        } else {
+            expect
+        };
     }
     lp.gather(hull, head.as_vec3(), (0.09 * h) as f32, |_| false);
-    let mut hd: Vec<f32> = lp.points().map(|p| (p.as_dvec3() - head).length() as f32).collect();
-    let head_radius = if hd.len() >= 10 { percentile(&mut hd, 0.5) as f64 } else { 0.06 * h };
-    let profile = BodyProfile { lengths, radii, head_radius };
+    let mut hd: Vec<f32> = lp
+        .points()
+        .map(|p| (p.as_dvec3() - head).length() as f32)
+        .collect();
+    let head_radius = if hd.len() >= 10 {
+        percentile(&mut hd, 0.5) as f64
+    } else {
+        0.06 * h
+    };
+    let profile = BodyProfile {
+        lengths,
+        radii,
+        head_radius,
+    };
     profile.validate().map_err(InitError::NotTPose)?;
-    Ok(TPoseFit { joints: j, profile, stature_mm: h, forward })
+    Ok(TPoseFit {
+        joints: j,
+        profile,
+        stature_mm: h,
+        forward,
+    })
 }
 
 /// The initial state of a T-pose fit.

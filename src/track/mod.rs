@@ -20,13 +20,15 @@ pub mod fitness;
 pub mod init;
 pub mod predict;
 
-use crate::body::{cylinder_from_skeleton, direction, skeleton_from_cylinder, BodyProfile, Cylinder, State};
+use crate::body::{
+    BodyProfile, Cylinder, State, cylinder_from_skeleton, direction, skeleton_from_cylinder,
+};
 use crate::carve::Hull;
 use fitness::LocalPoints;
 use glam::{DQuat, DVec3, Vec3};
 use predict::{PredictorKind, Series, SeriesKind};
 use std::f64::consts::PI;
-use voxcap_core::skeleton::{Joint, JointPositions, JOINT_COUNT};
+use voxcap_core::skeleton::{JOINT_COUNT, Joint, JointPositions};
 
 /// Tracker settings.
 #[derive(Clone, Debug)]
@@ -55,6 +57,20 @@ pub struct TrackParams {
     /// The torso cylinder reaches below the root by this fraction of its
     /// length, over the pelvis (whose voxels would otherwise pull it down).
     pub pelvis_extension: f64,
+    /// Weight of voxels another limb has explained (limbs fit in turn:
+    /// legs, then arms, so a limb cannot take over another's voxels).
+    pub claimed_weight: f64,
+    /// A limb search whose eq 8 count falls under this fraction of the limb's
+    /// recent median searches all directions around the joint.
+    pub recover_fraction: f64,
+    pub recover_directions: usize,
+    /// A two-bone chain (arm, leg) one of whose searches scored under this
+    /// fraction of its recent median is re-acquired as a whole.
+    pub chain_recover_fraction: f64,
+    /// Largest elbow flexion, degrees (the forearm folding onto the upper arm).
+    pub max_elbow_flex_deg: f64,
+    /// Largest axial twist of the shoulders against the hips, degrees.
+    pub max_torso_twist_deg: f64,
     /// Largest root displacement a prediction may propose per frameset, mm.
     pub max_root_step_mm: f64,
     /// Largest turn of a bone a prediction may propose per frameset, degrees.
@@ -78,6 +94,12 @@ impl Default for TrackParams {
             fitness: Fitness::Shell,
             shell_fraction: 0.35,
             pelvis_extension: 0.15,
+            claimed_weight: 0.25,
+            recover_fraction: 0.55,
+            recover_directions: 400,
+            chain_recover_fraction: 0.35,
+            max_torso_twist_deg: 50.0,
+            max_elbow_flex_deg: 135.0,
             max_root_step_mm: 120.0,
             max_turn_deg: 40.0,
             bounds_mm: None,
@@ -107,7 +129,17 @@ pub struct Tracker {
     /// Root x, y, z, then θ and ψ of joints 1..17.
     series: Vec<Series>,
     probe: LocalPoints,
+    /// Every 4th point of `probe`, for the coarse stage of searches.
+    probe_sub: LocalPoints,
     root_probes: Vec<LocalPoints>,
+    /// Per hull surface voxel: explained by a limb already fitted this pass.
+    claims: Vec<u8>,
+    /// Recent search scores per cylinder.
+    limb_history: [Vec<f64>; 12],
+    /// Limb searches that fell back to an all-round search.
+    pub recoveries: u64,
+    /// Two-bone chains re-acquired all around their joint.
+    pub chain_recoveries: u64,
     /// cos of the angle between each girdle's left half and the spine, as initialised.
     girdle_cos: [f64; 2],
     history: Vec<f64>,
@@ -145,8 +177,27 @@ impl Tracker {
             series.push(Series::new(SeriesKind::Linear, params.window));
         }
         let spine = state.dir(Joint::Breast);
-        let girdle_cos = [state.dir(Joint::LShoulder).dot(spine), state.dir(Joint::LHip).dot(spine)];
-        let mut t = Self { params, profile, state, series, probe: LocalPoints::default(), root_probes: Vec::new(), girdle_cos: [0.0; 2], history: Vec::new(), lost_frames: 0, widen: 1.0 };
+        let girdle_cos = [
+            state.dir(Joint::LShoulder).dot(spine),
+            state.dir(Joint::LHip).dot(spine),
+        ];
+        let mut t = Self {
+            params,
+            profile,
+            state,
+            series,
+            probe: LocalPoints::default(),
+            probe_sub: LocalPoints::default(),
+            limb_history: Default::default(),
+            recoveries: 0,
+            chain_recoveries: 0,
+            claims: Vec::new(),
+            root_probes: Vec::new(),
+            girdle_cos: [0.0; 2],
+            history: Vec::new(),
+            lost_frames: 0,
+            widen: 1.0,
+        };
         t.girdle_cos = girdle_cos;
         t.push_state();
         t
@@ -156,7 +207,13 @@ impl Tracker {
     /// angle to the spine they had when initialised.
     fn fix_girdles(&self, s: &mut State) {
         let spine = s.dir(Joint::Breast);
-        for (k, (l, r)) in [(Joint::LShoulder, Joint::RShoulder), (Joint::LHip, Joint::RHip)].into_iter().enumerate() {
+        for (k, (l, r)) in [
+            (Joint::LShoulder, Joint::RShoulder),
+            (Joint::LHip, Joint::RHip),
+        ]
+        .into_iter()
+        .enumerate()
+        {
             let d = (s.dir(l) - s.dir(r)).normalize_or(s.dir(l));
             let perp = (d - spine * d.dot(spine)).normalize_or(spine.any_orthonormal_vector());
             let c = self.girdle_cos[k].clamp(-0.99, 0.99);
@@ -256,9 +313,29 @@ impl Tracker {
 
     /// Gathers the voxels any candidate of a cylinder can reach: within its
     /// radius plus `reach` of the segment from `a` to `b`.
-    fn gather(&mut self, hull: &Hull, a: DVec3, b: DVec3, radius: f64, reach: f64, torso: Option<(DVec3, DVec3, f64)>) {
+    fn gather(
+        &mut self,
+        hull: &Hull,
+        a: DVec3,
+        b: DVec3,
+        radius: f64,
+        reach: f64,
+        torso: Option<(DVec3, DVec3, f64)>,
+    ) {
         let mut probe = std::mem::take(&mut self.probe);
-        gather_segment(&mut probe, hull, a, b, radius, reach, torso, 1);
+        gather_segment_weighted(
+            &mut probe,
+            hull,
+            a,
+            b,
+            radius,
+            reach,
+            torso,
+            1,
+            &self.claims,
+            self.params.claimed_weight as f32,
+        );
+        probe.subsample_into(4, &mut self.probe_sub);
         self.probe = probe;
     }
 
@@ -271,7 +348,33 @@ impl Tracker {
 /// Gathers into `probe` the voxels within `radius + reach` of the segment
 /// `a`–`b` (one in `stride`), except those inside the `torso` cylinder.
 #[allow(clippy::too_many_arguments)]
-fn gather_segment(probe: &mut LocalPoints, hull: &Hull, a: DVec3, b: DVec3, radius: f64, reach: f64, torso: Option<(DVec3, DVec3, f64)>, stride: usize) {
+fn gather_segment(
+    probe: &mut LocalPoints,
+    hull: &Hull,
+    a: DVec3,
+    b: DVec3,
+    radius: f64,
+    reach: f64,
+    torso: Option<(DVec3, DVec3, f64)>,
+    stride: usize,
+) {
+    gather_segment_weighted(probe, hull, a, b, radius, reach, torso, stride, &[], 1.0)
+}
+
+/// As [`gather_segment`], weighting claimed voxels.
+#[allow(clippy::too_many_arguments)]
+fn gather_segment_weighted(
+    probe: &mut LocalPoints,
+    hull: &Hull,
+    a: DVec3,
+    b: DVec3,
+    radius: f64,
+    reach: f64,
+    torso: Option<(DVec3, DVec3, f64)>,
+    stride: usize,
+    claims: &[u8],
+    claimed_weight: f32,
+) {
     {
         let centre = (a + b) * 0.5;
         let half = (b - a).length() * 0.5;
@@ -281,38 +384,62 @@ fn gather_segment(probe: &mut LocalPoints, hull: &Hull, a: DVec3, b: DVec3, radi
         let lim2 = lim * lim;
         let (a32, seg32) = (a.as_vec3(), seg.as_vec3());
         let torso32 = torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32));
-        probe.gather_every(hull, centre.as_vec3(), (half + lim) as f32, stride, |p: Vec3| {
-            let q = p - a32;
-            let t = (q.dot(seg32) / len2 as f32).clamp(0.0, 1.0);
-            let off = q - seg32 * t;
-            if off.length_squared() as f64 > lim2 {
-                return true;
-            }
-            if let Some((s, d, r2)) = torso32 {
-                let w = p - s;
-                let tt = w.dot(d);
-                if tt > 0.0 && (w - d * tt).length_squared() < r2 {
+        probe.gather_weighted(
+            hull,
+            centre.as_vec3(),
+            (half + lim) as f32,
+            stride,
+            claims,
+            claimed_weight,
+            |p: Vec3| {
+                let q = p - a32;
+                let t = (q.dot(seg32) / len2 as f32).clamp(0.0, 1.0);
+                let off = q - seg32 * t;
+                if off.length_squared() as f64 > lim2 {
                     return true;
                 }
-            }
-            false
-        });
+                if let Some((s, d, r2)) = torso32 {
+                    let w = p - s;
+                    let tt = w.dot(d);
+                    if tt > 0.0 && (w - d * tt).length_squared() < r2 {
+                        return true;
+                    }
+                }
+                false
+            },
+        );
     }
 }
 
 /// The search objective on a probe, and the eq 8 count. `r` includes the tolerance.
-fn score_on(probe: &LocalPoints, params: &TrackParams, start: DVec3, dir: DVec3, len: f64, r: f64) -> (f64, u32) {
+fn score_on(
+    probe: &LocalPoints,
+    params: &TrackParams,
+    start: DVec3,
+    dir: DVec3,
+    len: f64,
+    r: f64,
+) -> (f64, u32) {
     let s = start.as_vec3() - probe.anchor;
     let radius = r - params.tolerance_mm;
     match params.fitness {
         Fitness::Count => {
             let core = (radius * params.core_fraction).max(0.0);
-            let (n, c) = probe.count_cylinder_core(s, dir.as_vec3(), len as f32, r as f32, core as f32);
+            let (n, c) =
+                probe.count_cylinder_core(s, dir.as_vec3(), len as f32, r as f32, core as f32);
             (n as f64 - params.core_penalty * c as f64, n)
         }
         Fitness::Shell => {
             let w = (radius * params.shell_fraction).max(2.0 * params.tolerance_mm);
-            let (sc, n) = probe.shell_score(s, dir.as_vec3(), len as f32, radius as f32, w as f32, params.core_penalty as f32, params.tolerance_mm as f32);
+            let (sc, n) = probe.shell_score(
+                s,
+                dir.as_vec3(),
+                len as f32,
+                radius as f32,
+                w as f32,
+                params.core_penalty as f32,
+                params.tolerance_mm as f32,
+            );
             (sc as f64, n)
         }
     }
@@ -329,43 +456,73 @@ pub enum Fitness {
 }
 
 impl Tracker {
-
     /// Steps 2–3 for one cylinder: searches the cylinder rotation around the
     /// predicted direction and returns the best direction and its eq 8 count.
     /// `penalty` scores a candidate direction (0 when allowed).
-    fn search_direction(&self, start: DVec3, pred: DVec3, len: f64, r: f64, ext: f64, penalty: &dyn Fn(DVec3) -> f64) -> (DVec3, u32) {
+    fn search_direction(
+        &self,
+        start: DVec3,
+        pred: DVec3,
+        len: f64,
+        r: f64,
+        ext: f64,
+        alt: Option<DVec3>,
+        penalty: &dyn Fn(DVec3) -> f64,
+    ) -> (DVec3, u32, f64) {
         let (e1, e2) = basis(pred);
         let step0 = (self.params.step_deg * self.widen).to_radians();
         let min_step = self.params.min_step_deg.to_radians();
         // Turning away from the prediction costs a little, relative to the
         // fit there: 5 % of it at 20° (ties and flat optima stay put).
-        let reference = self.score(start - pred * ext, pred, len + ext, r).0.abs().max(1.0);
-        let dev_cost = |a: f64, b: f64| reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2);
-        let eval = |a: f64, b: f64| -> (f64, u32, DVec3) {
-            let d = tilt(pred, e1, e2, a, b);
-            let (sc, c) = self.score(start - d * ext, d, len + ext, r);
-            (sc - dev_cost(a, b) - reference * penalty(d), c, d)
+        let cost = |reference: f64, a: f64, b: f64| {
+            reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2)
         };
-        let mut best = (0.0, 0.0, eval(0.0, 0.0));
+        let eval_on = |probe: &LocalPoints, reference: f64, a: f64, b: f64| -> (f64, u32, DVec3) {
+            let d = tilt(pred, e1, e2, a, b);
+            let (sc, c) = score_on(probe, &self.params, start - d * ext, d, len + ext, r);
+            (sc - cost(reference, a, b) - reference * penalty(d), c, d)
+        };
+        // Coarse stage on the subsample: a ±2-step grid, and the direction
+        // the bone had last time (a prediction can overshoot a reversal).
+        let sub = &self.probe_sub;
+        let ref_sub = score_on(sub, &self.params, start - pred * ext, pred, len + ext, r)
+            .0
+            .abs()
+            .max(1.0);
+        let mut coarse = (0.0, 0.0, f64::MIN);
+        let mut consider = |a: f64, b: f64| {
+            let e = eval_on(sub, ref_sub, a, b);
+            if e.0 > coarse.2 {
+                coarse = (a, b, e.0);
+            }
+        };
         for i in -2..=2 {
             for k in -2..=2 {
-                if i == 0 && k == 0 {
-                    continue;
-                }
-                let (a, b) = (i as f64 * step0, k as f64 * step0);
-                let e = eval(a, b);
-                if e.0 > best.2 .0 {
-                    best = (a, b, e);
-                }
+                consider(i as f64 * step0, k as f64 * step0);
             }
         }
+        if let Some(alt) = alt {
+            let rho = pred.dot(alt).clamp(-1.0, 1.0).acos();
+            if rho > 1e-3 && rho < 3.0 {
+                let k = pred.cross(alt).normalize();
+                consider(-rho * k.dot(e2), rho * k.dot(e1));
+            }
+        }
+        // Fine stage on the full probe, halving the step.
+        let reference = self
+            .score(start - pred * ext, pred, len + ext, r)
+            .0
+            .abs()
+            .max(1.0);
+        let eval = |a: f64, b: f64| eval_on(&self.probe, reference, a, b);
+        let mut best = (coarse.0, coarse.1, eval(coarse.0, coarse.1));
         let mut step = step0 / 2.0;
         while step >= min_step {
             let mut moved = false;
-            for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+            for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
                 let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
                 let e = eval(a, b);
-                if e.0 > best.2 .0 {
+                if e.0 > best.2.0 {
                     best = (a, b, e);
                     moved = true;
                 }
@@ -375,22 +532,30 @@ impl Tracker {
             }
         }
         // Through the cylinder's own parameters (eqs 6–7), as the paper does.
-        let (theta, psi) = crate::body::angles(best.2 .2);
+        let (theta, psi) = crate::body::angles(best.2.2);
         let (alpha, beta) = cylinder_from_skeleton(theta, psi);
         let (theta, psi) = skeleton_from_cylinder(alpha, beta);
-        (direction(theta, psi), best.2 .1)
+        (direction(theta, psi), best.2.1, best.2.0)
     }
 
     /// One hierarchical pass (steps 2–4 for every joint, root first) from
     /// `pred`. The root is placed with the cylinders in `root_parts` (and the
     /// head); `scale` shrinks every search range (a refining pass).
-    fn fit_pass(&mut self, hull: &Hull, pred: State, root_parts: &[Cylinder], scale: f64) -> (State, [u32; 12], u32) {
+    fn fit_pass(
+        &mut self,
+        hull: &Hull,
+        pred: State,
+        root_parts: &[Cylinder],
+        scale: f64,
+    ) -> (State, [u32; 12], u32) {
         let lengths = self.profile.lengths;
         let predicted = pred.positions(&lengths);
         let mut s = pred;
         let tol = self.params.tolerance_mm;
         let saved_widen = self.widen;
         self.widen *= scale;
+        self.claims.clear();
+        self.claims.resize(hull.surface_count(), 0);
         let widen = self.widen;
         let mut fitness = [0u32; 12];
         let l = |j: Joint| lengths.get(j);
@@ -398,24 +563,52 @@ impl Tracker {
         // --- Root: the whole predicted body, translated (all 12 cylinders and
         // the head on a subsample: the legs and the head pin the height).
         let reach_root = self.params.root_step_mm * 4.0 * widen;
-        let torso_r = self.radius(Cylinder::Torso);
         let head_r = self.profile.head_radius + tol;
         let mut probes = std::mem::take(&mut self.root_probes);
         probes.resize_with(13, LocalPoints::default);
         for &c in root_parts {
             let a = predicted.get(c.parent()) - pred.dir(c.child()) * self.extension(c);
-            gather_segment(&mut probes[c.index()], hull, a, predicted.get(c.child()), self.radius(c), reach_root, None, 3);
+            gather_segment(
+                &mut probes[c.index()],
+                hull,
+                a,
+                predicted.get(c.child()),
+                self.radius(c),
+                reach_root,
+                None,
+                3,
+            );
         }
         let head0 = predicted.get(Joint::Head);
-        gather_segment(&mut probes[12], hull, head0, head0, head_r, reach_root, None, 3);
-        let lowest = [Joint::LFoot, Joint::RFoot, Joint::LAnkle, Joint::RAnkle].iter().map(|j| predicted.get(*j).z).fold(f64::MAX, f64::min);
+        gather_segment(
+            &mut probes[12],
+            hull,
+            head0,
+            head0,
+            head_r,
+            reach_root,
+            None,
+            3,
+        );
+        let lowest = [Joint::LFoot, Joint::RFoot, Joint::LAnkle, Joint::RAnkle]
+            .iter()
+            .map(|j| predicted.get(*j).z)
+            .fold(f64::MAX, f64::min);
         let floor_z = self.params.bounds_mm.map(|b| b.0.z).unwrap_or(f64::MIN);
         let root_score = |t: &Self, delta: DVec3| -> f64 {
             let mut sc = 0.0;
             for &c in root_parts {
                 let d = pred.dir(c.child());
                 let e = t.extension(c);
-                sc += score_on(&probes[c.index()], &t.params, predicted.get(c.parent()) + delta - d * e, d, l(c.child()) + e, t.radius(c)).0;
+                sc += score_on(
+                    &probes[c.index()],
+                    &t.params,
+                    predicted.get(c.parent()) + delta - d * e,
+                    d,
+                    l(c.child()) + e,
+                    t.radius(c),
+                )
+                .0;
             }
             let hc = (head0 + delta).as_vec3() - probes[12].anchor;
             sc += probes[12].count_sphere(hc, head_r as f32) as f64;
@@ -431,7 +624,14 @@ impl Tracker {
         let mut step = self.params.root_step_mm * widen;
         while step >= 1.0 {
             let mut moved = false;
-            for d in [DVec3::X, -DVec3::X, DVec3::Y, -DVec3::Y, DVec3::Z, -DVec3::Z] {
+            for d in [
+                DVec3::X,
+                -DVec3::X,
+                DVec3::Y,
+                -DVec3::Y,
+                DVec3::Z,
+                -DVec3::Z,
+            ] {
                 let cand = delta + d * step;
                 let sc = root_score(self, cand) - 1e-3 * cand.length();
                 if sc > best {
@@ -452,7 +652,17 @@ impl Tracker {
         s.root = root;
 
         // --- Torso (breast).
-        let (d, f) = self.search_limb_ext(hull, root, pred.dir(Joint::Breast), l(Joint::Breast), torso_r, self.extension(Cylinder::Torso), None, &|_| 0.0);
+        let (d, f) = self.search_limb_ext(
+            hull,
+            root,
+            pred.dir(Joint::Breast),
+            Some(self.state.dir(Joint::Breast)),
+            l(Joint::Breast),
+            Cylinder::Torso,
+            self.extension(Cylinder::Torso),
+            None,
+            &|_| 0.0,
+        );
         s.set_dir(Joint::Breast, d);
         fitness[Cylinder::Torso.index()] = f;
         let spine = d;
@@ -465,22 +675,41 @@ impl Tracker {
             }
             p
         };
-        let torso_excl = self.params.exclude_torso.then(|| (root, spine, self.profile.radius(Cylinder::Torso)));
+        let torso_excl = self
+            .params
+            .exclude_torso
+            .then(|| (root, spine, self.profile.radius(Cylinder::Torso)));
 
         // --- Hips: a rigid pair turning about the spine, to the pelvis's
         // widest axis, or fitted by the thighs when the pelvis is round.
-        let reach = (l(Joint::LKnee) * (2.0 * self.params.step_deg * widen).to_radians().sin()).max(30.0) + 20.0;
+        let reach = (l(Joint::LKnee) * (2.0 * self.params.step_deg * widen).to_radians().sin())
+            .max(30.0)
+            + 20.0;
         let thigh_r = self.radius(Cylinder::LThigh);
         let lt = l(Joint::Breast);
         let rt = self.profile.radius(Cylinder::Torso);
-        if let Some(phi) = self.girdle_twist(hull, root + spine * 0.02 * lt, spine, 0.06 * lt, 1.6 * rt, pred.dir(Joint::LHip)) {
+        if let Some(phi) = self.girdle_twist(
+            hull,
+            root + spine * 0.02 * lt,
+            spine,
+            0.06 * lt,
+            1.6 * rt,
+            pred.dir(Joint::LHip),
+        ) {
             let q = DQuat::from_axis_angle(spine, phi);
             s.set_dir(Joint::LHip, q * pred.dir(Joint::LHip));
             s.set_dir(Joint::RHip, q * pred.dir(Joint::RHip));
         } else {
             let a = root;
             let b = root - DVec3::Z * l(Joint::LKnee);
-            self.gather(hull, a + (a - b) * 0.1, b, thigh_r + l(Joint::LHip), reach, torso_excl);
+            self.gather(
+                hull,
+                a + (a - b) * 0.1,
+                b,
+                thigh_r + l(Joint::LHip),
+                reach,
+                torso_excl,
+            );
             let twist_score = |t: &Self, phi: f64| -> f64 {
                 let q = DQuat::from_axis_angle(spine, phi);
                 let mut sc = 0.0;
@@ -490,36 +719,129 @@ impl Tracker {
                 }
                 sc - 0.01 * phi.to_degrees().powi(2)
             };
-            let phi = search_1d(|phi| twist_score(self, phi), (4.0 * widen).to_radians(), 0.5f64.to_radians());
+            let phi = search_1d(
+                |phi| twist_score(self, phi),
+                (4.0 * widen).to_radians(),
+                0.5f64.to_radians(),
+            );
             let q = DQuat::from_axis_angle(spine, phi);
             s.set_dir(Joint::LHip, q * pred.dir(Joint::LHip));
             s.set_dir(Joint::RHip, q * pred.dir(Joint::RHip));
         }
         let mut pos = s.positions(&lengths);
         // Forward of the pelvis, for the knee limit.
-        let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip)).cross(spine).normalize_or(DVec3::X);
+        let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip))
+            .cross(spine)
+            .normalize_or(DVec3::X);
 
         // --- Legs.
         for (hip, knee, ankle, foot, ct, cs, cf) in [
-            (Joint::LHip, Joint::LKnee, Joint::LAnkle, Joint::LFoot, Cylinder::LThigh, Cylinder::LShank, Cylinder::LFoot),
-            (Joint::RHip, Joint::RKnee, Joint::RAnkle, Joint::RFoot, Cylinder::RThigh, Cylinder::RShank, Cylinder::RFoot),
+            (
+                Joint::LHip,
+                Joint::LKnee,
+                Joint::LAnkle,
+                Joint::LFoot,
+                Cylinder::LThigh,
+                Cylinder::LShank,
+                Cylinder::LFoot,
+            ),
+            (
+                Joint::RHip,
+                Joint::RKnee,
+                Joint::RAnkle,
+                Joint::RFoot,
+                Cylinder::RThigh,
+                Cylinder::RShank,
+                Cylinder::RFoot,
+            ),
         ] {
             let hp = pos.get(hip);
-            let (d, f) = self.search_limb(hull, hp, pred.dir(knee), l(knee), self.radius(ct), torso_excl, &|_| 0.0);
+            // A thigh flexes at most 125° from hanging along the spine, and
+            // extends backwards at most 35°.
+            let hip_limit = move |th: DVec3| {
+                let back = (-th.dot(pelvis_fwd)).atan2(-th.dot(spine));
+                let ext = if back > 35f64.to_radians() {
+                    3.0 * (back - 35f64.to_radians())
+                } else {
+                    0.0
+                };
+                ext + flex_limit(-spine, th, 125.0)
+            };
+            let (d, f) = self.search_limb(
+                hull,
+                hp,
+                pred.dir(knee),
+                Some(self.state.dir(knee)),
+                l(knee),
+                ct,
+                torso_excl,
+                &hip_limit,
+            );
             s.set_dir(knee, d);
             fitness[ct.index()] = f;
             let kp = hp + d * l(knee);
             let thigh = d;
-            // A knee bends backwards only (penalty relative to the fit).
+            // A knee bends backwards only, and at most 155° (penalties relative to the fit).
             let knee_limit = move |sh: DVec3| {
                 let fwd = (sh - thigh).dot(pelvis_fwd);
-                if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 }
+                let forward = if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 };
+                forward + flex_limit(thigh, sh, 155.0)
             };
-            let (d, f) = self.search_limb(hull, kp, pred.dir(ankle), l(ankle), self.radius(cs), None, &knee_limit);
+            let (d, f) = self.search_limb(
+                hull,
+                kp,
+                pred.dir(ankle),
+                Some(self.state.dir(ankle)),
+                l(ankle),
+                cs,
+                None,
+                &knee_limit,
+            );
             s.set_dir(ankle, d);
             fitness[cs.index()] = f;
+            if self.collapsed(ct) || self.collapsed(cs) {
+                let knee_pair = |th: DVec3, sh: DVec3| {
+                    let fwd = (sh - th).dot(pelvis_fwd);
+                    (if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 }) + flex_limit(th, sh, 155.0)
+                };
+                if let Some((u, w)) = self.recover_chain(
+                    hull,
+                    hp,
+                    (thigh, d),
+                    [(l(knee), ct), (l(ankle), cs)],
+                    torso_excl,
+                    &hip_limit,
+                    &knee_pair,
+                ) {
+                    self.chain_recoveries += 1;
+                    s.set_dir(knee, u);
+                    s.set_dir(ankle, w);
+                }
+            }
+            let kp = hp + s.dir(knee) * l(knee);
+            let d = s.dir(ankle);
             let ap = kp + d * l(ankle);
-            let (d, f) = self.search_limb(hull, ap, pred.dir(foot), l(foot), self.radius(cf), None, &|_| 0.0);
+            let shank = d;
+            // The foot stays within 50° of square to the shank.
+            let ankle_limit = move |ft: DVec3| {
+                let c = ft.dot(shank);
+                let lim = 50f64.to_radians().sin();
+                if c.abs() > lim {
+                    5.0 * (c.abs() - lim)
+                } else {
+                    0.0
+                }
+            };
+            let (d, f) = self.search_limb(
+                hull,
+                ap,
+                pred.dir(foot),
+                Some(self.state.dir(foot)),
+                l(foot),
+                cf,
+                None,
+                &ankle_limit,
+            );
             s.set_dir(foot, d);
             fitness[cf.index()] = f;
         }
@@ -527,57 +849,161 @@ impl Tracker {
 
         // --- Neck and head.
         let bp = pos.get(Joint::Breast);
-        let (d, f) = self.search_limb(hull, bp, pred.dir(Joint::Neck), l(Joint::Neck), self.radius(Cylinder::Neck), None, &|_| 0.0);
+        // The neck leans at most 70° from the spine.
+        let neck_limit = move |n: DVec3| flex_limit(spine, n, 70.0);
+        let (d, f) = self.search_limb(
+            hull,
+            bp,
+            pred.dir(Joint::Neck),
+            Some(self.state.dir(Joint::Neck)),
+            l(Joint::Neck),
+            Cylinder::Neck,
+            None,
+            &neck_limit,
+        );
         s.set_dir(Joint::Neck, d);
         fitness[Cylinder::Neck.index()] = f;
         let np = bp + d * l(Joint::Neck);
         let head_len = l(Joint::Head);
-        self.gather(hull, np, np + pred.dir(Joint::Head) * head_len, head_r, head_len + 20.0 * widen, None);
+        self.gather(
+            hull,
+            np,
+            np + pred.dir(Joint::Head) * head_len,
+            head_r,
+            head_len + 20.0 * widen,
+            None,
+        );
         let head_score = |t: &Self, d: DVec3| {
             let c = (np + d * head_len).as_vec3() - t.probe.anchor;
             t.probe.count_sphere(c, head_r as f32)
         };
-        let hd = search_sphere_dir(|d| head_score(self, d) as f64, pred.dir(Joint::Head), (self.params.step_deg * 2.0 * widen).to_radians(), self.params.min_step_deg.to_radians());
+        let hd = search_sphere_dir(
+            |d| head_score(self, d) as f64,
+            pred.dir(Joint::Head),
+            (self.params.step_deg * 2.0 * widen).to_radians(),
+            self.params.min_step_deg.to_radians(),
+        );
         s.set_dir(Joint::Head, hd);
         let head_fitness = head_score(self, hd);
 
         // --- Shoulders: a rigid pair about the spine, to the chest's widest
         // axis, or fitted by the upper arms when the chest is round.
-        if let Some(phi) = self.girdle_twist(hull, bp - spine * 0.15 * lt, spine, 0.08 * lt, 1.6 * rt, pred.dir(Joint::LShoulder)) {
+        if let Some(phi) = self.girdle_twist(
+            hull,
+            bp - spine * 0.15 * lt,
+            spine,
+            0.08 * lt,
+            1.6 * rt,
+            pred.dir(Joint::LShoulder),
+        ) {
             let q = DQuat::from_axis_angle(spine, phi);
             s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
             s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
         } else {
             let arm_r = self.radius(Cylinder::LUpperArm);
             let reach = l(Joint::LElbow) * 0.5 + 40.0 * widen;
-            self.gather(hull, bp + pred.dir(Joint::LShoulder) * l(Joint::LShoulder), bp + pred.dir(Joint::RShoulder) * l(Joint::RShoulder), arm_r + l(Joint::LElbow), reach, torso_excl);
+            self.gather(
+                hull,
+                bp + pred.dir(Joint::LShoulder) * l(Joint::LShoulder),
+                bp + pred.dir(Joint::RShoulder) * l(Joint::RShoulder),
+                arm_r + l(Joint::LElbow),
+                reach,
+                torso_excl,
+            );
             let twist_score = |t: &Self, phi: f64| -> f64 {
                 let q = DQuat::from_axis_angle(spine, phi);
                 let mut sc = 0.0;
-                for (sh, el) in [(Joint::LShoulder, Joint::LElbow), (Joint::RShoulder, Joint::RElbow)] {
+                for (sh, el) in [
+                    (Joint::LShoulder, Joint::LElbow),
+                    (Joint::RShoulder, Joint::RElbow),
+                ] {
                     let p = bp + q * pred.dir(sh) * l(sh);
                     sc += t.score(p, pred.dir(el), l(el), arm_r).0;
                 }
                 sc - 0.01 * phi.to_degrees().powi(2)
             };
-            let phi = search_1d(|phi| twist_score(self, phi), (4.0 * widen).to_radians(), 0.5f64.to_radians());
+            let phi = search_1d(
+                |phi| twist_score(self, phi),
+                (4.0 * widen).to_radians(),
+                0.5f64.to_radians(),
+            );
             let q = DQuat::from_axis_angle(spine, phi);
             s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
             s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
         }
+        // The chest twists at most `max_torso_twist_deg` against the pelvis
+        // (the spine's axial rotation): the shoulder line, whose slice is
+        // symmetric, cannot flip left for right while the hips face on.
+        let twist = twist_about(spine, s.dir(Joint::LHip), s.dir(Joint::LShoulder));
+        let limit = self.params.max_torso_twist_deg.to_radians();
+        if twist.abs() > limit {
+            let q = DQuat::from_axis_angle(spine, twist.signum() * limit - twist);
+            s.set_dir(Joint::LShoulder, q * s.dir(Joint::LShoulder));
+            s.set_dir(Joint::RShoulder, q * s.dir(Joint::RShoulder));
+        }
         pos = s.positions(&lengths);
         for (sh, el, ha, cu, cf) in [
-            (Joint::LShoulder, Joint::LElbow, Joint::LHand, Cylinder::LUpperArm, Cylinder::LForearm),
-            (Joint::RShoulder, Joint::RElbow, Joint::RHand, Cylinder::RUpperArm, Cylinder::RForearm),
+            (
+                Joint::LShoulder,
+                Joint::LElbow,
+                Joint::LHand,
+                Cylinder::LUpperArm,
+                Cylinder::LForearm,
+            ),
+            (
+                Joint::RShoulder,
+                Joint::RElbow,
+                Joint::RHand,
+                Cylinder::RUpperArm,
+                Cylinder::RForearm,
+            ),
         ] {
             let sp = pos.get(sh);
-            let (d, f) = self.search_limb(hull, sp, pred.dir(el), l(el), self.radius(cu), torso_excl, &|_| 0.0);
+            let (d, f) = self.search_limb(
+                hull,
+                sp,
+                pred.dir(el),
+                Some(self.state.dir(el)),
+                l(el),
+                cu,
+                torso_excl,
+                &|_| 0.0,
+            );
             s.set_dir(el, d);
             fitness[cu.index()] = f;
             let ep = sp + d * l(el);
-            let (d, f) = self.search_limb(hull, ep, pred.dir(ha), l(ha), self.radius(cf), torso_excl, &|_| 0.0);
+            let upper = d;
+            // An elbow flexes at most `max_elbow_flex_deg` (a forearm cannot fold onto its upper arm).
+            let max_elbow = self.params.max_elbow_flex_deg;
+            let elbow_limit = move |fa: DVec3| flex_limit(upper, fa, max_elbow);
+            let (d, f) = self.search_limb(
+                hull,
+                ep,
+                pred.dir(ha),
+                Some(self.state.dir(ha)),
+                l(ha),
+                cf,
+                torso_excl,
+                &elbow_limit,
+            );
             s.set_dir(ha, d);
             fitness[cf.index()] = f;
+            if self.collapsed(cu) || self.collapsed(cf) {
+                let elbow_pair = |up: DVec3, fa: DVec3| flex_limit(up, fa, max_elbow);
+                if let Some((u, w)) = self.recover_chain(
+                    hull,
+                    sp,
+                    (upper, d),
+                    [(l(el), cu), (l(ha), cf)],
+                    torso_excl,
+                    &|_| 0.0,
+                    &elbow_pair,
+                ) {
+                    self.chain_recoveries += 1;
+                    s.set_dir(el, u);
+                    s.set_dir(ha, w);
+                }
+            }
         }
 
         self.widen = saved_widen;
@@ -591,7 +1017,12 @@ impl Tracker {
         let lengths = self.profile.lengths;
         let pred = self.predict();
         let predicted = pred.positions(&lengths);
-        let core = [Cylinder::Torso, Cylinder::Neck, Cylinder::LThigh, Cylinder::RThigh];
+        let core = [
+            Cylinder::Torso,
+            Cylinder::Neck,
+            Cylinder::LThigh,
+            Cylinder::RThigh,
+        ];
         let (s1, _, _) = self.fit_pass(hull, pred, &core, 1.0);
         let (s, fitness, head_fitness) = self.fit_pass(hull, s1, &Cylinder::ALL, 0.5);
         // --- Step 5 and loss detection.
@@ -616,16 +1047,36 @@ impl Tracker {
                 self.history.remove(0);
             }
         }
-        TrackOutput { state: s, joints: s.positions(&lengths), predicted, fitness, head_fitness, lost }
+        TrackOutput {
+            state: s,
+            joints: s.positions(&lengths),
+            predicted,
+            fitness,
+            head_fitness,
+            lost,
+        }
     }
 
     /// The twist about `spine` that turns `left` (a girdle's left half) onto
     /// the widest axis of the body's cross-section around `centre`
     /// (`half_height` thick, within `radius`): the principal axis of the
     /// slice's surface voxels. `None` when the slice is round or empty.
-    fn girdle_twist(&mut self, hull: &Hull, centre: DVec3, spine: DVec3, half_height: f64, radius: f64, left: DVec3) -> Option<f64> {
+    fn girdle_twist(
+        &mut self,
+        hull: &Hull,
+        centre: DVec3,
+        spine: DVec3,
+        half_height: f64,
+        radius: f64,
+        left: DVec3,
+    ) -> Option<f64> {
         let (e1, e2) = basis(spine);
-        self.probe.gather(hull, centre.as_vec3(), (half_height.hypot(radius)) as f32, |_| false);
+        self.probe.gather(
+            hull,
+            centre.as_vec3(),
+            (half_height.hypot(radius)) as f32,
+            |_| false,
+        );
         let (mut sxx, mut sxy, mut syy, mut n) = (0.0, 0.0, 0.0, 0usize);
         for p in self.probe.points() {
             let q = p.as_dvec3() - centre;
@@ -661,6 +1112,29 @@ impl Tracker {
         (phi.abs() <= limit).then_some(phi)
     }
 
+    /// Diagnostics: the score of one cylinder placed at `start` along `dir`
+    /// (with and without the torso exclusion of the state's torso).
+    pub fn limb_score(
+        &mut self,
+        hull: &Hull,
+        state: &State,
+        start: DVec3,
+        dir: DVec3,
+        cyl: Cylinder,
+    ) -> (f64, f64) {
+        let len = self.profile.length(cyl.child());
+        let r = self.radius(cyl);
+        let excl = Some((
+            state.root,
+            state.dir(Joint::Breast),
+            self.profile.radius(Cylinder::Torso),
+        ));
+        self.gather(hull, start, start + dir * len, r, 10.0, excl);
+        let a = self.score(start, dir, len, r).0;
+        self.gather(hull, start, start + dir * len, r, 10.0, None);
+        (a, self.score(start, dir, len, r).0)
+    }
+
     /// Diagnostics: the per-part scores with the whole `state` shifted up by each of `dz`.
     pub fn root_profile(&mut self, hull: &Hull, state: &State, dz: &[f64]) -> Vec<[f64; 13]> {
         let lengths = self.profile.lengths;
@@ -670,13 +1144,42 @@ impl Tracker {
         for z in dz {
             let mut row = [0.0; 13];
             for c in Cylinder::ALL {
-                gather_segment(&mut probe, hull, p.get(c.parent()), p.get(c.child()), self.radius(c), 80.0, None, 1);
+                gather_segment(
+                    &mut probe,
+                    hull,
+                    p.get(c.parent()),
+                    p.get(c.child()),
+                    self.radius(c),
+                    80.0,
+                    None,
+                    1,
+                );
                 let d = DVec3::Z * *z;
-                row[c.index()] = score_on(&probe, &self.params, p.get(c.parent()) + d, state.dir(c.child()), lengths.get(c.child()), self.radius(c)).0;
+                row[c.index()] = score_on(
+                    &probe,
+                    &self.params,
+                    p.get(c.parent()) + d,
+                    state.dir(c.child()),
+                    lengths.get(c.child()),
+                    self.radius(c),
+                )
+                .0;
             }
             let hr = self.profile.head_radius + self.params.tolerance_mm;
-            gather_segment(&mut probe, hull, p.get(Joint::Head), p.get(Joint::Head), hr, 80.0, None, 1);
-            row[12] = probe.count_sphere((p.get(Joint::Head) + DVec3::Z * *z).as_vec3() - probe.anchor, hr as f32) as f64;
+            gather_segment(
+                &mut probe,
+                hull,
+                p.get(Joint::Head),
+                p.get(Joint::Head),
+                hr,
+                80.0,
+                None,
+                1,
+            );
+            row[12] = probe.count_sphere(
+                (p.get(Joint::Head) + DVec3::Z * *z).as_vec3() - probe.anchor,
+                hr as f32,
+            ) as f64;
             out.push(row);
         }
         out
@@ -692,18 +1195,213 @@ impl Tracker {
 
     /// Gathers a limb's probe and searches its direction.
     #[allow(clippy::too_many_arguments)]
-    fn search_limb(&mut self, hull: &Hull, start: DVec3, pred: DVec3, len: f64, r: f64, exclude: Option<(DVec3, DVec3, f64)>, penalty: &dyn Fn(DVec3) -> f64) -> (DVec3, u32) {
-        self.search_limb_ext(hull, start, pred, len, r, 0.0, exclude, penalty)
+    fn search_limb(
+        &mut self,
+        hull: &Hull,
+        start: DVec3,
+        pred: DVec3,
+        last: Option<DVec3>,
+        len: f64,
+        cyl: Cylinder,
+        exclude: Option<(DVec3, DVec3, f64)>,
+        penalty: &dyn Fn(DVec3) -> f64,
+    ) -> (DVec3, u32) {
+        self.search_limb_ext(hull, start, pred, last, len, cyl, 0.0, exclude, penalty)
     }
 
     /// As [`Self::search_limb`] for a cylinder reaching `ext` behind its start.
     #[allow(clippy::too_many_arguments)]
-    fn search_limb_ext(&mut self, hull: &Hull, start: DVec3, pred: DVec3, len: f64, r: f64, ext: f64, exclude: Option<(DVec3, DVec3, f64)>, penalty: &dyn Fn(DVec3) -> f64) -> (DVec3, u32) {
-        let sweep = (2.5 * self.params.step_deg * self.widen).to_radians().min(PI / 2.0);
+    fn search_limb_ext(
+        &mut self,
+        hull: &Hull,
+        start: DVec3,
+        pred: DVec3,
+        last: Option<DVec3>,
+        len: f64,
+        cyl: Cylinder,
+        ext: f64,
+        exclude: Option<(DVec3, DVec3, f64)>,
+        penalty: &dyn Fn(DVec3) -> f64,
+    ) -> (DVec3, u32) {
+        let r = self.radius(cyl);
+        let sweep = (2.5 * self.params.step_deg * self.widen)
+            .to_radians()
+            .min(PI / 2.0);
         let reach = (len + ext) * sweep.sin() + 10.0;
-        self.gather(hull, start - pred * ext, start + pred * len, r, reach, exclude);
-        self.search_direction(start, pred, len, r, ext, penalty)
+        self.gather(
+            hull,
+            start - pred * ext,
+            start + pred * len,
+            r,
+            reach,
+            exclude,
+        );
+        let (d, n, sc) = self.search_direction(start, pred, len, r, ext, last, penalty);
+        // A limb whose fit collapsed (its score under 55 % of its recent
+        // median) is looked for all around its joint: a fast reversal can
+        // leave the prediction's window.
+        let typical = median(&self.limb_history[cyl.index()]);
+        if self.limb_history[cyl.index()].len() >= 5 && sc < self.params.recover_fraction * typical
+        {
+            self.recoveries += 1;
+            self.gather(hull, start, start, r, len + ext + 10.0, exclude);
+            let mut best = (f64::MIN, d);
+            for cand in fibonacci_sphere(self.params.recover_directions) {
+                let (sc, _) = score_on(
+                    &self.probe_sub,
+                    &self.params,
+                    start - cand * ext,
+                    cand,
+                    len + ext,
+                    r,
+                );
+                let sc = sc - 4.0 * penalty(cand) * sc.abs().max(1.0) / 4.0;
+                if sc > best.0 {
+                    best = (sc, cand);
+                }
+            }
+            let (d2, n2, sc2) = self.search_direction(start, best.1, len, r, ext, Some(d), penalty);
+            // Re-acquire only on evidence as strong as the limb usually
+            // gives: a limb hidden in the torso coasts on its prediction.
+            if sc2 > sc && sc2 >= self.params.recover_fraction * typical {
+                self.push_limb(cyl, sc2);
+                self.claim(hull, start, d2, len, r, cyl, exclude);
+                return (d2, n2);
+            }
+        }
+        self.push_limb(cyl, sc);
+        self.claim(hull, start, d, len, r, cyl, exclude);
+        (d, n)
     }
+
+    /// Marks the voxels a fitted limb explains (not the torso's or neck's,
+    /// which arms and legs touch).
+    #[allow(clippy::too_many_arguments)]
+    fn claim(
+        &mut self,
+        hull: &Hull,
+        start: DVec3,
+        d: DVec3,
+        len: f64,
+        r: f64,
+        cyl: Cylinder,
+        exclude: Option<(DVec3, DVec3, f64)>,
+    ) {
+        if matches!(cyl, Cylinder::Torso | Cylinder::Neck) || self.params.claimed_weight >= 1.0 {
+            return;
+        }
+        self.gather(hull, start, start + d * len, r, 5.0, exclude);
+        let s = start.as_vec3() - self.probe.anchor;
+        let mut claims = std::mem::take(&mut self.claims);
+        self.probe
+            .claim_cylinder(s, d.as_vec3(), len as f32, r as f32, &mut claims);
+        self.claims = claims;
+    }
+
+    /// Whether the latest search of `cyl` scored under the recovery fraction
+    /// of its recent median.
+    fn collapsed(&self, cyl: Cylinder) -> bool {
+        let h = &self.limb_history[cyl.index()];
+        h.len() >= 6
+            && h[h.len() - 1] < self.params.chain_recover_fraction * median(&h[..h.len() - 1])
+    }
+
+    /// Re-acquires a two-bone chain (upper arm and forearm, thigh and shank)
+    /// whose fit collapsed: the best few upper-bone directions all around
+    /// `start`, each with its best lower bone, scored together. Returns the
+    /// pair when it explains more voxels than `current` does.
+    #[allow(clippy::too_many_arguments)]
+    fn recover_chain(
+        &mut self,
+        hull: &Hull,
+        start: DVec3,
+        current: (DVec3, DVec3),
+        bones: [(f64, Cylinder); 2],
+        exclude: Option<(DVec3, DVec3, f64)>,
+        pen_upper: &dyn Fn(DVec3) -> f64,
+        pen_lower: &dyn Fn(DVec3, DVec3) -> f64,
+    ) -> Option<(DVec3, DVec3)> {
+        let [(l1, c1), (l2, c2)] = bones;
+        let (r1, r2) = (self.radius(c1), self.radius(c2));
+        self.gather(hull, start, start, r1.max(r2), l1 + l2 + 10.0, exclude);
+        let n = self.params.recover_directions / 2;
+        let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
+            .map(|u| {
+                let sc = score_on(&self.probe_sub, &self.params, start, u, l1, r1).0;
+                (sc - pen_upper(u) * sc.abs().max(1.0), u)
+            })
+            .collect();
+        ups.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut picked: Vec<DVec3> = Vec::new();
+        for (_, u) in &ups {
+            if picked.iter().all(|p| p.dot(*u) < 0.96) {
+                picked.push(*u);
+            }
+            if picked.len() == 6 {
+                break;
+            }
+        }
+        let total = |t: &Self, probe: &LocalPoints, u: DVec3, f: DVec3| {
+            let a = score_on(probe, &t.params, start, u, l1, r1).0;
+            let b = score_on(probe, &t.params, start + u * l1, f, l2, r2).0;
+            let s = a + b;
+            s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0)
+        };
+        let mut best = (f64::MIN, current.0, current.1);
+        for u in picked {
+            for f in fibonacci_sphere(n) {
+                let sc = total(self, &self.probe_sub, u, f);
+                if sc > best.0 {
+                    best = (sc, u, f);
+                }
+            }
+        }
+        let (_, u, f) = best;
+        let (u, _, _) = self.search_direction(start, u, l1, r1, 0.0, None, pen_upper);
+        let elbow = start + u * l1;
+        let (f, _, _) = self.search_direction(elbow, f, l2, r2, 0.0, None, &|d| pen_lower(u, d));
+        let now = total(self, &self.probe, current.0, current.1);
+        let new = total(self, &self.probe, u, f);
+        let typical =
+            median(&self.limb_history[c1.index()]) + median(&self.limb_history[c2.index()]);
+        (new > 1.3 * now.max(0.0) && new >= self.params.recover_fraction * typical)
+            .then_some((u, f))
+    }
+
+    fn push_limb(&mut self, cyl: Cylinder, score: f64) {
+        let h = &mut self.limb_history[cyl.index()];
+        h.push(score);
+        if h.len() > 30 {
+            h.remove(0);
+        }
+    }
+}
+
+/// The signed angle about `axis` from `a` to `b`, both projected onto the
+/// plane perpendicular to `axis`, radians.
+fn twist_about(axis: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let pa = a - axis * a.dot(axis);
+    let pb = b - axis * b.dot(axis);
+    pa.cross(pb).dot(axis).atan2(pa.dot(pb))
+}
+
+/// Penalty (a fraction of the fit) for bending `child` more than `max_deg`
+/// away from `parent`'s direction.
+fn flex_limit(parent: DVec3, child: DVec3, max_deg: f64) -> f64 {
+    let c = parent.dot(child);
+    let lim = max_deg.to_radians().cos();
+    if c < lim { 5.0 * (lim - c) } else { 0.0 }
+}
+
+/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
+fn fibonacci_sphere(n: usize) -> impl Iterator<Item = DVec3> {
+    let golden = PI * (3.0 - 5f64.sqrt());
+    (0..n).map(move |i| {
+        let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+        let r = (1.0 - z * z).sqrt();
+        let a = golden * i as f64;
+        DVec3::new(r * a.cos(), r * a.sin(), z)
+    })
 }
 
 fn median(v: &[f64]) -> f64 {

@@ -58,7 +58,12 @@ impl Gm11 {
         if !a.is_finite() || !b.is_finite() || a.abs() < 1e-12 {
             return None;
         }
-        Some(Gm11 { a, b, x0_first: x0[0], n })
+        Some(Gm11 {
+            a,
+            b,
+            x0_first: x0[0],
+            n,
+        })
     }
 
     /// `x̂¹(k)` for k = 1, 2, … (k = 1 is the first sample).
@@ -107,7 +112,12 @@ pub struct Series {
 
 impl Series {
     pub fn new(kind: SeriesKind, window: usize) -> Self {
-        Self { kind, window: window.max(3), values: VecDeque::with_capacity(window.max(3) + 1), fallbacks: 0 }
+        Self {
+            kind,
+            window: window.max(3),
+            values: VecDeque::with_capacity(window.max(3) + 1),
+            fallbacks: 0,
+        }
     }
 
     pub fn clear(&mut self) {
@@ -163,10 +173,17 @@ impl Series {
         if self.values.len() < 3 {
             return self.cv_raw();
         }
-        let (lo, hi) = self.values.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        let (lo, hi) = self
+            .values
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
         let range = hi - lo;
         // Shift so the smallest value is at least max(1, range): GM(1,1) needs positive data.
-        let shift = if lo >= range.max(1.0) { 0.0 } else { range.max(1.0) - lo };
+        let shift = if lo >= range.max(1.0) {
+            0.0
+        } else {
+            range.max(1.0) - lo
+        };
         let shifted: Vec<f64> = self.values.iter().map(|v| v + shift).collect();
         let last = *self.values.back().expect("non-empty");
         let pred = Gm11::fit(&shifted).map(|g| g.next() - shift);
@@ -222,13 +239,20 @@ mod tests {
         let x: Vec<f64> = (0..6).map(|k| 10.0 * (0.2 * k as f64).exp()).collect();
         let g = Gm11::fit(&x).unwrap();
         let truth = 10.0 * (0.2 * 6.0f64).exp();
-        assert!((g.next() - truth).abs() / truth < 0.01, "{} vs {truth}", g.next());
+        assert!(
+            (g.next() - truth).abs() / truth < 0.01,
+            "{} vs {truth}",
+            g.next()
+        );
         assert!((g.a + 0.2).abs() < 0.01, "a = {}", g.a);
     }
 
     #[test]
     fn degenerate_fits_fall_back() {
-        assert!(Gm11::fit(&[1.0, 1.0, 1.0, 1.0]).is_none(), "constant: a = 0");
+        assert!(
+            Gm11::fit(&[1.0, 1.0, 1.0, 1.0]).is_none(),
+            "constant: a = 0"
+        );
         assert!(Gm11::fit(&[1.0, -1.0, 2.0]).is_none(), "non-positive");
         let mut s = Series::new(SeriesKind::Linear, 5);
         for v in [5.0, 5.0, 5.0, 5.0] {

@@ -13,8 +13,8 @@ use voxcap_core::skeleton::{BoneDirections, Joint, JointPositions};
 pub const TPOSE_HOLD_S: f64 = 1.0;
 /// Seconds of blending from the T-pose into the motion.
 pub const TPOSE_BLEND_S: f64 = 0.5;
-/// Clearance kept between any joint and the volume's sides, mm (limb radius).
-pub const SIDE_MARGIN_MM: f64 = 130.0;
+/// Clearance kept between any joint and the volume's sides, mm (a hand reaches ~170 mm past the wrist).
+pub const SIDE_MARGIN_MM: f64 = 230.0;
 /// Clearance above the head centre, mm.
 pub const TOP_MARGIN_MM: f64 = 140.0;
 

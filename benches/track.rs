@@ -1,0 +1,84 @@
+//! Tracking speed on the paper16 rig at 5 mm, one core: a walking person's
+//! hulls (carved once, before timing) tracked from the measured T-pose, 30
+//! framesets per iteration. Target (median): ≤ 10 ms per frameset.
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use voxcap::carve::Hull;
+use voxcap::reconstruct::{Reconstructor, background_from_session};
+use voxcap::replay::track_params;
+use voxcap::track::Tracker;
+use voxcap::track::init::{fit_tpose, initial_state};
+use voxcap_core::config::Config;
+use voxcap_core::session::{Codec, SessionReader};
+
+const FRAMES: usize = 30;
+
+fn hulls() -> (Vec<Hull>, voxcap::track::init::TPoseFit) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = Config::embedded();
+    let job = simcams::session::RenderJob {
+        motion: "builtin:walk".into(),
+        frames: 60 + FRAMES,
+        background_frames: 10,
+        masks: false,
+        codec: Codec::Raw,
+        settings: Default::default(),
+        volume: cfg.volume,
+    };
+    let s = dir.path().join("s");
+    simcams::session::render_session(&cfg.rig, &job, &s).unwrap();
+    let r = SessionReader::open(&s).unwrap();
+    let bg = background_from_session(&r, &cfg.raw.silhouette).unwrap();
+    let mut rec = Reconstructor::new(
+        &cfg.rig,
+        &cfg.volume,
+        &cfg.raw.silhouette,
+        &cfg.raw.carve,
+        bg,
+    )
+    .unwrap();
+    let n = cfg.rig.cameras.len();
+    let (mut scratch, mut bufs) = (Vec::new(), vec![Vec::new(); n]);
+    let mut carve = |i: usize| -> Hull {
+        for (c, b) in bufs.iter_mut().enumerate() {
+            r.read_frame(i, c as u16, &mut scratch, b).unwrap();
+        }
+        let f: Vec<Option<&[u8]>> = bufs.iter().map(|b| Some(b.as_slice())).collect();
+        rec.process(&f).unwrap().clone()
+    };
+    let fit = fit_tpose(&carve(10), cfg.volume.voxel_mm).unwrap();
+    // The walk proper starts after the T-pose hold and blend (1.5 s).
+    let hulls = (0..FRAMES).map(|k| carve(10 + 45 + k)).collect();
+    (hulls, fit)
+}
+
+fn bench(c: &mut Criterion) {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global()
+        .ok();
+    let cfg = Config::embedded();
+    let (hulls, fit) = hulls();
+    let params = track_params(&cfg, cfg.volume.voxel_mm);
+    // Warm the tracker up to the walk, then time the same 30 framesets.
+    let mut warm = Tracker::new(fit.profile.clone(), initial_state(&fit), params.clone());
+    for h in &hulls {
+        warm.track(h);
+    }
+    let start = *warm.state();
+    let mut g = c.benchmark_group("track_paper16_5mm");
+    g.throughput(Throughput::Elements(FRAMES as u64));
+    g.sample_size(10);
+    g.bench_function("walk", |b| {
+        b.iter(|| {
+            let mut t = Tracker::new(fit.profile.clone(), start, params.clone());
+            for h in &hulls {
+                t.track(h);
+            }
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,146 @@
+//! Tracking against ground truth: sessions rendered through the paper16 rig
+//! at 5 mm, replayed through the whole pipeline (`voxcap::replay`), scored
+//! after the T-pose. The floors asserted here are the ones the tracker meets
+//! today on the built-in motions; the CMU sessions are measured by
+//! `voxcap replay --report` and reported in the docs, not asserted (they do
+//! not meet the tracking issue's floors yet).
+
+use std::path::Path;
+use voxcap::replay::{ReplayOptions, Report, replay};
+use voxcap_core::config::Config;
+use voxcap_core::rig::Rig;
+use voxcap_core::session::Codec;
+
+fn run(rig: &str, motion: &str, frames: usize) -> Report {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = Rig::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config/rigs")
+            .join(rig),
+    )
+    .unwrap();
+    let cfg = Config::embedded();
+    let job = simcams::session::RenderJob {
+        motion: motion.into(),
+        frames,
+        background_frames: 10,
+        masks: false,
+        codec: Codec::Raw,
+        settings: Default::default(),
+        volume: cfg.volume,
+    };
+    let s = dir.path().join("s");
+    simcams::session::render_session(&rig, &job, &s).unwrap();
+    let poses = dir.path().join("poses.jsonl");
+    let opts = ReplayOptions {
+        fast: true,
+        poses: Some(poses.clone()),
+        report: None,
+        skip_s: 1.5,
+        profile: None,
+    };
+    let report = replay(&s, &cfg, &opts).unwrap();
+    // Every tracked frameset produced one JSONL line with all 18 joints.
+    let text = std::fs::read_to_string(&poses).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        lines.len(),
+        report.tracked,
+        "{motion}: one pose line per tracked frameset"
+    );
+    for l in &lines {
+        assert_eq!(l["joints"].as_object().unwrap().len(), 18);
+        assert!(l["pulse"].is_u64() && l["t_us"].is_u64());
+    }
+    let a = report
+        .accuracy
+        .as_ref()
+        .expect("rendered sessions carry ground truth");
+    eprintln!(
+        "{motion}: {} frames, MPJPE {:.1} mm, p95 {:.1}, max {:.1}, lost {}; prediction GM(1,1) {:.4} vs constant velocity {:.4}",
+        a.frames,
+        a.mpjpe_mm,
+        a.p95_mm,
+        a.max_mm,
+        a.lost_frames,
+        report.prediction.gm11.mean,
+        report.prediction.constant_velocity.mean
+    );
+    report
+}
+
+/// `max_lost`: frames with a joint over 150 mm off. The target is zero
+/// everywhere; the walk still loses a forearm for a few frames when it swings
+/// in front of the torso (see docs/tracking.md), which this bound records.
+fn assert_floors(r: &Report, motion: &str, mpjpe: f64, p95: f64, max_lost: usize) {
+    let a = r.accuracy.as_ref().unwrap();
+    assert!(a.frames > 100, "{motion}: only {} frames scored", a.frames);
+    assert!(
+        a.mpjpe_mm <= mpjpe,
+        "{motion}: MPJPE {:.1} mm > {mpjpe}",
+        a.mpjpe_mm
+    );
+    assert!(a.p95_mm <= p95, "{motion}: p95 {:.1} mm > {p95}", a.p95_mm);
+    assert!(
+        a.lost_frames <= max_lost,
+        "{motion}: {} frames with a joint over 150 mm off",
+        a.lost_frames
+    );
+    // Table I: both predictors were measured on every tracked frameset.
+    assert!(
+        r.prediction.gm11.mean > 0.0 && r.prediction.gm11.mean < 0.05,
+        "{motion}: GM(1,1) relative error {}",
+        r.prediction.gm11.mean
+    );
+    assert!(
+        r.prediction.constant_velocity.mean > 0.0 && r.prediction.constant_velocity.mean < 0.05
+    );
+    assert_eq!(
+        r.prediction.gm11.per_joint.len(),
+        6,
+        "{motion}: the six joints of Table I"
+    );
+}
+
+#[test]
+fn walking_is_tracked_on_paper16() {
+    let r = run("paper16.toml", "builtin:walk", 200);
+    assert_floors(&r, "builtin:walk", 30.0, 60.0, 4);
+}
+
+#[test]
+fn jumping_jacks_are_tracked_on_paper16() {
+    let r = run("paper16.toml", "builtin:jacks", 200);
+    assert_floors(&r, "builtin:jacks", 20.0, 40.0, 0);
+}
+
+#[test]
+fn fast_arm_swings_are_tracked_on_paper16() {
+    let r = run("paper16.toml", "builtin:arms", 300);
+    assert_floors(&r, "builtin:arms", 20.0, 45.0, 0);
+}
+
+/// The measured body profile saves and loads unchanged, and a damaged
+/// profile file is refused with its name and the bad value.
+#[test]
+fn body_profile_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run("paper16.toml", "builtin:tpose", 60);
+    let p = r.profile.expect("the T-pose was measured");
+    let path = dir.path().join("actor.json");
+    p.save(&path).unwrap();
+    let q = voxcap::body::BodyProfile::load(&path).unwrap();
+    assert_eq!(
+        serde_json::to_value(&p).unwrap(),
+        serde_json::to_value(&q).unwrap()
+    );
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["head_radius"] = serde_json::json!(-3.0);
+    std::fs::write(&path, v.to_string()).unwrap();
+    let e = voxcap::body::BodyProfile::load(&path).unwrap_err();
+    assert!(e.contains("actor.json") && e.contains("head"), "{e}");
+}
