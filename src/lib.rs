@@ -7,14 +7,20 @@
 //! range its GM(1,1) grey prediction gives. See `docs/architecture.md` for
 //! how the stages fit together.
 
+pub mod acquire;
 pub mod body;
+pub mod capture;
 pub mod carve;
+pub mod clock;
 pub mod evaluate;
 pub mod info;
 pub mod pose;
 pub mod reconstruct;
+pub mod record;
 pub mod replay;
 pub mod silhouette;
+pub mod sync;
 pub mod track;
+pub mod trigger;
 
 pub use voxcap_core as core;

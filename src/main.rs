@@ -55,6 +55,20 @@ enum Cmd {
         #[arg(long)]
         save_profile: Option<PathBuf>,
     },
+    /// Record a session from the cameras a config names.
+    Record {
+        #[arg(long)]
+        config: PathBuf,
+        /// The session directory to create.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this many seconds.
+        #[arg(long, conflicts_with = "framesets")]
+        seconds: Option<f64>,
+        /// Stop after this many framesets.
+        #[arg(long)]
+        framesets: Option<u64>,
+    },
     /// Carve one frameset of a session into a PLY point cloud of surface voxels.
     Carve {
         session: PathBuf,
@@ -74,6 +88,14 @@ enum Cmd {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("VOXCAP_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
@@ -140,6 +162,30 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             println!("{}", serde_json::to_string_pretty(&r)?);
             Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Record {
+            config,
+            out,
+            seconds,
+            framesets,
+        } => {
+            let cfg = Config::load(&config)?;
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            let opts = voxcap::record::RecordOptions {
+                out,
+                seconds,
+                framesets,
+            };
+            let report = rt.block_on(voxcap::record::record(&cfg, &opts, shutdown_signal()))?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(if report.error.is_some() {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            })
         }
         Cmd::Carve {
             session,
@@ -225,5 +271,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
     }
 }

@@ -605,7 +605,7 @@ impl Default for RecordingConfig {
 }
 
 /// `[simulate]`: the simulated parts of a room.
-#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimulateConfig {
     /// Motion the virtual cameras render: a BVH path or `builtin:walk|arms|tpose`.
@@ -617,9 +617,30 @@ pub struct SimulateConfig {
     /// Run a simulated triggerbox on `trigger.device`.
     #[serde(default)]
     pub triggerbox: bool,
-    /// Fake GigE Vision cameras to start (`arv-fake-gv-camera-0.8`).
+    /// Fake GigE Vision cameras to start (Aravis's fake camera, in `simcams room`).
     #[serde(default)]
     pub fake_gige: Vec<FakeGige>,
+    /// UDP address where voxcap's virtual cameras listen for the trigger
+    /// wire (the simulated triggerbox sends each pulse there).
+    #[serde(default = "default_wire")]
+    pub wire: std::net::SocketAddr,
+    /// Pulses that show the empty room before the person walks in (the
+    /// background model learns from them).
+    #[serde(default = "default_bg_pulses")]
+    pub background_pulses: u64,
+    /// Seconds of motion before it loops.
+    #[serde(default = "default_loop_s")]
+    pub loop_s: f64,
+}
+
+fn default_wire() -> std::net::SocketAddr {
+    std::net::SocketAddr::from(([127, 0, 0, 1], 39570))
+}
+fn default_bg_pulses() -> u64 {
+    15
+}
+fn default_loop_s() -> f64 {
+    20.0
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]

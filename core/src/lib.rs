@@ -11,3 +11,4 @@ pub mod rig;
 pub mod rng;
 pub mod session;
 pub mod skeleton;
+pub mod triggerbox;

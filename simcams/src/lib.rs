@@ -4,7 +4,10 @@
 //! sessions with ground truth. It also stands in for the room's hardware: a
 //! simulated Braid triggerbox on a pty and fake GigE Vision cameras.
 
+#[cfg(feature = "gige")]
+pub mod fakegige;
 pub mod motion;
 pub mod render;
 pub mod rig;
 pub mod session;
+pub mod triggerbox;

@@ -72,6 +72,55 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// A simulated Braid triggerbox on a pty linked at PATH; each pulse goes
+    /// down the trigger wire to the listed fake GigE cameras and UDP targets.
+    Triggerbox {
+        /// Where to link the pty's device node (e.g. /tmp/voxcap/ttyTB).
+        #[arg(long)]
+        link: PathBuf,
+        /// Start pulsing at this rate without waiting for a host.
+        #[arg(long)]
+        rate: Option<f64>,
+        /// Fake GigE cameras to trigger: serials (VXC01, …) or addresses.
+        #[arg(long, value_delimiter = ',')]
+        gige: Vec<String>,
+        /// Further wire targets (host:port), e.g. voxcap's virtual cameras.
+        #[arg(long, value_delimiter = ',')]
+        wire: Vec<std::net::SocketAddr>,
+        /// Scheduled faults: garbage@T:BYTES, stall@T:MS, reset@T, unplug@T:MS (T in seconds).
+        #[arg(long = "fault")]
+        faults: Vec<String>,
+        /// Probability that a reply byte is dropped.
+        #[arg(long, default_value_t = 0.0)]
+        drop_ratio: f64,
+        /// Probability that a reply byte is garbled.
+        #[arg(long, default_value_t = 0.0)]
+        garble_ratio: f64,
+        /// Firmware version to report.
+        #[arg(long, default_value_t = 14)]
+        firmware: u8,
+    },
+    /// Start N fake GigE Vision cameras (Aravis's fake camera) on loopback
+    /// addresses of their own, each in its own process; print their ids.
+    FakeGige {
+        #[arg(long, default_value_t = 1)]
+        count: usize,
+        /// Index of the first camera (VXC01 at 127.0.0.2 is index 0).
+        #[arg(long, default_value_t = 0)]
+        first: usize,
+        /// Run one camera in this process (what each child does).
+        #[arg(long, hide = true)]
+        single: Option<usize>,
+    },
+    /// Start every simulated device a voxcap config names (its fake GigE
+    /// cameras, its triggerbox at `trigger.device`) until SIGINT/SIGTERM.
+    Room {
+        #[arg(long)]
+        config: PathBuf,
+        /// Scheduled triggerbox faults, as for `simcams triggerbox`.
+        #[arg(long = "fault")]
+        faults: Vec<String>,
+    },
     /// Report the render rate on one core (paper16 and lab8, a walking person).
     BenchRender {
         /// Seconds to render each rig for.
@@ -105,6 +154,7 @@ fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     match run(cli) {
@@ -116,8 +166,227 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// Blocks until SIGINT or SIGTERM.
+fn wait_for_signal() -> anyhow::Result<()> {
+    use nix::sys::signal::{SigSet, Signal};
+    let mut set = SigSet::empty();
+    set.add(Signal::SIGINT);
+    set.add(Signal::SIGTERM);
+    set.thread_block()?;
+    set.wait()?;
+    Ok(())
+}
+
+/// Blocks SIGINT/SIGTERM in this thread before any other starts, so that
+/// `wait_for_signal` receives them.
+fn block_signals() -> anyhow::Result<()> {
+    use nix::sys::signal::{SigSet, Signal};
+    let mut set = SigSet::empty();
+    set.add(Signal::SIGINT);
+    set.add(Signal::SIGTERM);
+    set.thread_block()?;
+    Ok(())
+}
+
+/// A fake camera's wire target: a serial `VXCnn` or an IPv4 address.
+fn gige_target(s: &str) -> anyhow::Result<std::net::SocketAddr> {
+    let port = 3957;
+    if let Ok(a) = s.parse::<std::net::Ipv4Addr>() {
+        return Ok((a, port).into());
+    }
+    let n: usize = s
+        .strip_prefix("VXC")
+        .and_then(|d| d.parse().ok())
+        .filter(|n| (1..=250).contains(n))
+        .ok_or_else(|| anyhow::anyhow!("--gige {s:?}: expected a fake camera serial VXC01..VXC250 (as `simcams fake-gige` names them) or an IPv4 address"))?;
+    Ok((std::net::Ipv4Addr::new(127, 0, 0, 1 + n as u8), port).into())
+}
+
+fn run_triggerbox(opts: simcams::triggerbox::DeviceOptions) -> anyhow::Result<()> {
+    block_signals()?;
+    let link = opts.link.clone();
+    let dev = simcams::triggerbox::SimTriggerbox::start(opts)?;
+    println!("triggerbox on {}", link.display());
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    wait_for_signal()?;
+    let pulses = dev.stats.pulses.load(std::sync::atomic::Ordering::Relaxed);
+    dev.stop()?;
+    eprintln!("simcams triggerbox: stopped after {pulses} pulses");
+    Ok(())
+}
+
+#[cfg(feature = "gige")]
+fn run_fake_gige(count: usize, first: usize, single: Option<usize>) -> anyhow::Result<()> {
+    use std::io::Write;
+    block_signals()?;
+    if let Some(i) = single {
+        let (serial, addr) = simcams::fakegige::nth(i);
+        let cam = simcams::fakegige::FakeGige::start(&serial, addr)?;
+        println!("{} {} {}", cam.serial, cam.device_id(), cam.address);
+        std::io::stdout().flush()?;
+        wait_for_signal()?;
+        eprintln!(
+            "{}: {} triggers taken",
+            cam.serial,
+            cam.triggers.load(std::sync::atomic::Ordering::Relaxed)
+        );
+        return Ok(());
+    }
+    let exe = std::env::current_exe()?;
+    let mut children = Vec::new();
+    for i in first..first + count {
+        let (serial, addr) = simcams::fakegige::nth(i);
+        simcams::fakegige::ensure_loopback_address(addr)?;
+        let child = std::process::Command::new(&exe)
+            .args(["fake-gige", "--single", &i.to_string()])
+            .stdout(std::process::Stdio::null())
+            .spawn()?;
+        children.push((serial, addr, child));
+    }
+    // Wait until every camera answers discovery.
+    let ar = aravis::Aravis::initialize().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let t0 = std::time::Instant::now();
+    loop {
+        let found: Vec<String> = ar
+            .get_device_list()
+            .iter()
+            .map(|d| d.id.to_string_lossy().into_owned())
+            .collect();
+        let missing: Vec<String> = children
+            .iter()
+            .map(|c| c.0.clone())
+            .filter(|s| !found.iter().any(|f| f.ends_with(s.as_str())))
+            .collect();
+        if missing.is_empty() {
+            break;
+        }
+        if t0.elapsed().as_secs() > 15 {
+            for (_, _, c) in &mut children {
+                let _ = c.kill();
+            }
+            anyhow::bail!("fake cameras not discoverable after 15 s: {missing:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    for (serial, addr, c) in &children {
+        println!("{serial} Aravis-Fake-{serial} {addr} pid {}", c.id());
+    }
+    println!("ready");
+    std::io::stdout().flush()?;
+    wait_for_signal()?;
+    for (_, _, c) in &mut children {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(c.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+    }
+    for (_, _, c) in &mut children {
+        let _ = c.wait();
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "gige"))]
+fn run_fake_gige(_count: usize, _first: usize, _single: Option<usize>) -> anyhow::Result<()> {
+    anyhow::bail!(
+        "fake GigE cameras need Aravis: rebuild simcams with `--features gige` (and libaravis-dev installed)"
+    )
+}
+
+fn run_room(config: &std::path::Path, faults: &[String]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let cfg = voxcap_core::config::Config::load(config)?;
+    let sim = cfg.raw.simulate.clone().ok_or_else(|| {
+        anyhow::anyhow!(
+            "{}: no [simulate] section: nothing to start",
+            config.display()
+        )
+    })?;
+    block_signals()?;
+    #[cfg(feature = "gige")]
+    let mut cams = Vec::new();
+    let mut wire: Vec<std::net::SocketAddr> = Vec::new();
+    #[cfg(not(feature = "gige"))]
+    if let Some(fg) = sim.fake_gige.first() {
+        anyhow::bail!(
+            "{}: simulate.fake_gige {:?} needs Aravis: rebuild simcams with `--features gige`",
+            config.display(),
+            fg.serial
+        );
+    }
+    for fg in &sim.fake_gige {
+        #[cfg(feature = "gige")]
+        {
+            let c = simcams::fakegige::FakeGige::start(&fg.serial, fg.address)?;
+            println!("fake camera {} at {}", c.device_id(), c.address);
+            cams.push(c);
+        }
+        wire.push((fg.address, 3957).into());
+    }
+    if cfg.raw.acquisition.backend == voxcap_core::config::Backend::Sim {
+        wire.push(sim.wire);
+    }
+    let dev = if sim.triggerbox {
+        let link = cfg.raw.trigger.device.clone().ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: simulate.triggerbox needs trigger.device",
+                config.display()
+            )
+        })?;
+        let mut o = simcams::triggerbox::DeviceOptions::new(link.clone());
+        o.wire = wire;
+        o.faults = faults
+            .iter()
+            .map(|f| simcams::triggerbox::Fault::parse(f).map_err(anyhow::Error::msg))
+            .collect::<anyhow::Result<_>>()?;
+        println!("triggerbox on {}", link.display());
+        Some(simcams::triggerbox::SimTriggerbox::start(o)?)
+    } else {
+        None
+    };
+    println!("ready");
+    std::io::stdout().flush()?;
+    wait_for_signal()?;
+    if let Some(d) = dev {
+        d.stop()?;
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
+        Cmd::Triggerbox {
+            link,
+            rate,
+            gige,
+            wire,
+            faults,
+            drop_ratio,
+            garble_ratio,
+            firmware,
+        } => {
+            let mut o = simcams::triggerbox::DeviceOptions::new(link);
+            o.autostart_hz = rate;
+            o.wire = wire;
+            for g in &gige {
+                o.wire.push(gige_target(g)?);
+            }
+            o.faults = faults
+                .iter()
+                .map(|f| simcams::triggerbox::Fault::parse(f).map_err(anyhow::Error::msg))
+                .collect::<anyhow::Result<_>>()?;
+            o.drop_ratio = drop_ratio;
+            o.garble_ratio = garble_ratio;
+            o.version = firmware;
+            run_triggerbox(o)
+        }
+        Cmd::FakeGige {
+            count,
+            first,
+            single,
+        } => run_fake_gige(count, first, single),
+        Cmd::Room { config, faults } => run_room(&config, &faults),
         Cmd::Rig {
             cameras,
             width,

@@ -118,6 +118,26 @@ impl Renderer {
         }
     }
 
+    /// A renderer of camera `index` of `rig` alone (its own texture and
+    /// noise, as in a whole-rig renderer): render it as camera 0. A live
+    /// virtual camera owns one.
+    pub fn for_camera(rig: &Rig, index: usize, settings: RenderSettings) -> Self {
+        let mut r = Self::new(
+            &Rig {
+                name: rig.name.clone(),
+                rate_hz: rig.rate_hz,
+                cameras: Vec::new(),
+            },
+            settings,
+        );
+        r.cams = vec![CameraState::new(
+            &rig.cameras[index],
+            &r.settings,
+            index as u64,
+        )];
+        r
+    }
+
     pub fn camera_count(&self) -> usize {
         self.cams.len()
     }

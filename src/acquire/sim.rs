@@ -1,0 +1,228 @@
+//! Virtual cameras: each renders its view of the simulated room (simcams'
+//! renderer) when a pulse arrives on the trigger wire, and reports it as a
+//! real camera would — its own frame counter (starting anywhere) and its own
+//! timestamp — so the sync barrier treats it exactly like hardware.
+//!
+//! The [`Scene`] is what the room shows at each pulse: the empty room for
+//! the first `background` pulses (the background model learns it), then the
+//! person, starting with the T-pose and looping the motion. The wire
+//! datagram's pulse number only picks that instant of the scene.
+
+use super::{CameraCounters, CameraError, CameraSource, DropReason, Frame, FramePool};
+use crate::clock::now_us;
+use crossbeam_channel::{Receiver, Sender};
+use simcams::render::{RenderSettings, Renderer};
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+use voxcap_core::config::Volume;
+use voxcap_core::rig::Rig;
+use voxcap_core::skeleton::JointPositions;
+
+/// What the simulated room shows.
+pub struct Scene {
+    pub rig: Rig,
+    /// Pulses `1..=background` show the empty room.
+    pub background: u64,
+    /// The person's poses, one per pulse after the background, looped.
+    pub poses: Vec<JointPositions>,
+    pub settings: RenderSettings,
+}
+
+impl Scene {
+    /// `motion` (a BVH path or `builtin:NAME`) in `volume`, `seconds` long before it loops.
+    pub fn new(
+        rig: &Rig,
+        motion: &str,
+        volume: &Volume,
+        background: u64,
+        seconds: f64,
+        seed: u64,
+    ) -> anyhow::Result<Scene> {
+        let frames = (seconds * rig.rate_hz).round().max(1.0) as usize;
+        let job = simcams::session::RenderJob {
+            motion: motion.into(),
+            frames,
+            background_frames: background as usize,
+            masks: false,
+            codec: voxcap_core::session::Codec::Raw,
+            settings: RenderSettings {
+                seed,
+                ..Default::default()
+            },
+            volume: *volume,
+        };
+        let (poses, _) = simcams::session::job_poses(&job, rig.rate_hz)?;
+        Ok(Scene {
+            rig: rig.clone(),
+            background,
+            poses,
+            settings: job.settings,
+        })
+    }
+
+    /// The person at `pulse` (1-based), or `None` for the empty room.
+    pub fn pose_at(&self, pulse: u64) -> Option<&JointPositions> {
+        if pulse <= self.background || self.poses.is_empty() {
+            return None;
+        }
+        let k = (pulse - self.background - 1) as usize % self.poses.len();
+        Some(&self.poses[k])
+    }
+}
+
+/// Receives trigger-wire datagrams on one UDP socket and fans them out to
+/// the virtual cameras (a camera whose queue is full misses that trigger,
+/// as a camera still busy with its last exposure would).
+pub struct WireListener {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    pub addr: SocketAddr,
+    pub received: Arc<AtomicU64>,
+}
+
+impl WireListener {
+    pub fn start(
+        bind: SocketAddr,
+        cameras: Vec<Sender<(u32, u64)>>,
+    ) -> std::io::Result<WireListener> {
+        let sock = UdpSocket::bind(bind)?;
+        sock.set_read_timeout(Some(Duration::from_millis(50)))?;
+        let addr = sock.local_addr()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let received = Arc::new(AtomicU64::new(0));
+        let (s2, r2) = (stop.clone(), received.clone());
+        let thread = std::thread::Builder::new()
+            .name("trigger-wire".into())
+            .spawn(move || {
+                let mut buf = [0u8; 64];
+                while !s2.load(Ordering::Relaxed) {
+                    let Ok((n, _)) = sock.recv_from(&mut buf) else {
+                        continue;
+                    };
+                    let Some(edge) = simcams::triggerbox::parse_wire(&buf[..n]) else {
+                        continue;
+                    };
+                    r2.fetch_add(1, Ordering::Relaxed);
+                    for c in &cameras {
+                        let _ = c.try_send(edge);
+                    }
+                }
+            })?;
+        Ok(WireListener {
+            stop,
+            thread: Some(thread),
+            addr,
+            received,
+        })
+    }
+}
+
+impl Drop for WireListener {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// One virtual camera.
+pub struct VirtualCamera {
+    id: String,
+    index: u16,
+    scene: Arc<Scene>,
+    renderer: Option<Renderer>,
+    edges: Receiver<(u32, u64)>,
+    counter: u64,
+    width: u32,
+    height: u32,
+    /// Set to make the camera fail (tests of camera loss): it reports an
+    /// error and refuses to open until cleared.
+    pub unplugged: Arc<AtomicBool>,
+}
+
+impl VirtualCamera {
+    pub fn new(scene: Arc<Scene>, index: usize, edges: Receiver<(u32, u64)>) -> Self {
+        let cam = &scene.rig.cameras[index];
+        Self {
+            id: cam.id.clone(),
+            index: index as u16,
+            width: cam.width(),
+            height: cam.height(),
+            renderer: None,
+            edges,
+            // Cameras count from wherever they were when powered up.
+            counter: 1000 + 7919 * index as u64,
+            scene,
+            unplugged: Arc::new(AtomicBool::new(false)),
+        }
+    }
+}
+
+impl CameraSource for VirtualCamera {
+    fn id(&self) -> &str {
+        &self.id
+    }
+
+    fn open(&mut self) -> Result<(), CameraError> {
+        if self.unplugged.load(Ordering::Relaxed) {
+            return Err(CameraError::Open {
+                camera: self.id.clone(),
+                reason: "unplugged".into(),
+            });
+        }
+        if self.renderer.is_none() {
+            self.renderer = Some(Renderer::for_camera(
+                &self.scene.rig,
+                self.index as usize,
+                self.scene.settings.clone(),
+            ));
+        }
+        // Triggers that arrived while closed are gone.
+        while self.edges.try_recv().is_ok() {}
+        Ok(())
+    }
+
+    fn next_frame(
+        &mut self,
+        pool: &Arc<FramePool>,
+        timeout: Duration,
+        counters: &CameraCounters,
+        logged: &mut [bool; 4],
+    ) -> Result<Option<Frame>, CameraError> {
+        if self.unplugged.load(Ordering::Relaxed) {
+            return Err(CameraError::Failed {
+                camera: self.id.clone(),
+                reason: "unplugged".into(),
+            });
+        }
+        let Ok((pulse, fired_us)) = self.edges.recv_timeout(timeout) else {
+            return Ok(None);
+        };
+        self.counter += 1;
+        let Some(mut buf) = pool.take() else {
+            counters.dropped(&self.id, DropReason::NoBuffer, logged);
+            return Ok(None);
+        };
+        let r = self.renderer.as_mut().expect("opened");
+        r.set_pose(self.scene.pose_at(pulse as u64));
+        r.render(0, pulse as u64, &mut buf, None);
+        Ok(Some(Frame {
+            camera: self.index,
+            frame_counter: self.counter,
+            camera_timestamp_us: fired_us as i64,
+            arrival_us: now_us(),
+            width: self.width,
+            height: self.height,
+            pixels: buf,
+        }))
+    }
+
+    fn close(&mut self) {}
+
+    fn frame_bytes(&self) -> usize {
+        (self.width * self.height) as usize
+    }
+}

@@ -1,0 +1,419 @@
+//! The frame-sync barrier: bundles the frames of one trigger pulse from every
+//! camera into a [`FrameSet`].
+//!
+//! **Triggered** ([`PulseBarrier`]): each frame is mapped to a pulse number.
+//! The clock model (triggerbox or software pulser) gives the pulse whose
+//! host time best explains the frame's arrival (less the camera's known
+//! latency): the frame belongs to pulse `floor(x + 1/4)` where `x` is the
+//! fractional pulse at its exposure, so it may arrive up to ¾ of a period
+//! late or ¼ early. Each camera's own frame counter, anchored at its first
+//! frame after `S1`, must agree; when it does not (a skipped trigger, a
+//! camera that rebooted) the camera is re-anchored on the clock and the
+//! resync counted. A frameset goes out as soon as every live camera has
+//! delivered, or when its deadline passes (missing cameras marked); a frame
+//! for a pulse already sent is late and dropped (counted); a camera never
+//! gives two frames to one frameset. Pulse numbers restart with each start
+//! of the triggerbox; framesets carry a session pulse that keeps counting
+//! across restarts (gaps show the restart).
+//!
+//! **Free-running** ([`FreeRunGrouper`]): cameras on their own clocks are
+//! grouped by timestamp. Every camera's next frame joins the group if it
+//! precedes the earliest second-in-line frame of all cameras by more than a
+//! third of a period; a camera whose next frame is later than that dropped
+//! one and sits the group out.
+
+use crate::acquire::Frame;
+use crate::trigger::clock::ClockFit;
+use serde::Serialize;
+use std::collections::{BTreeMap, VecDeque};
+
+/// Frames of one pulse.
+pub struct FrameSet {
+    /// Session pulse number (consecutive while the trigger runs).
+    pub pulse: u64,
+    /// Host time of the pulse, µs.
+    pub t_us: u64,
+    /// One slot per rig camera.
+    pub frames: Vec<Option<Frame>>,
+}
+
+impl FrameSet {
+    pub fn present(&self) -> usize {
+        self.frames.iter().filter(|f| f.is_some()).count()
+    }
+    pub fn complete(&self) -> bool {
+        self.present() == self.frames.len()
+    }
+}
+
+/// What the barrier knows of the trigger clock.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ClockView {
+    /// Increments at every start of the pulses (numbering restarts).
+    pub generation: u64,
+    /// Host time of the start (`S1`), µs.
+    pub started_us: u64,
+    /// Nominal period, µs.
+    pub period_us: f64,
+    pub fit: Option<ClockFit>,
+}
+
+impl ClockView {
+    /// Host µs of pulse `p` of this generation.
+    pub fn host_us_of(&self, p: f64) -> f64 {
+        match self.fit {
+            Some(f) if f.residual_rms_us < self.period_us / 8.0 => f.host_us_of(p),
+            _ => self.started_us as f64 + p * self.period_us,
+        }
+    }
+    /// Fractional pulse at host µs `t`.
+    pub fn pulse_at(&self, t: f64) -> f64 {
+        match self.fit {
+            Some(f) if f.residual_rms_us < self.period_us / 8.0 => f.pulse_at(t),
+            _ => (t - self.started_us as f64) / self.period_us,
+        }
+    }
+    fn trusted(&self) -> bool {
+        self.fit
+            .is_some_and(|f| f.residual_rms_us < self.period_us / 8.0 && f.samples >= 5)
+    }
+}
+
+/// Counters of the barrier.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SyncStats {
+    pub framesets: u64,
+    pub complete: u64,
+    pub incomplete: u64,
+    /// Frames for a pulse already sent.
+    pub late_frames: u64,
+    /// A second frame from one camera for one pulse.
+    pub duplicate_frames: u64,
+    /// Frames from before the current start of the pulses.
+    pub stale_frames: u64,
+    /// Cameras re-anchored because their counter disagreed with the clock.
+    pub resyncs: u64,
+    /// Per camera: framesets it was missing from.
+    pub missing: Vec<u64>,
+    /// Per camera: times it went silent and came back.
+    pub readded: Vec<u64>,
+}
+
+struct CamState {
+    /// (frame counter, pulse) of the anchor, in the current generation.
+    anchor: Option<(u64, i64)>,
+    last_arrival_us: u64,
+    live: bool,
+    latency_us: f64,
+}
+
+struct Pending {
+    t_us: u64,
+    frames: Vec<Option<Frame>>,
+}
+
+/// Settings of the triggered barrier.
+#[derive(Clone, Debug)]
+pub struct BarrierSettings {
+    /// A frameset goes out incomplete this long after its pulse, µs.
+    pub deadline_us: f64,
+    /// A camera silent this long no longer holds framesets up, µs.
+    pub live_timeout_us: u64,
+    /// Per camera: delay from exposure to arrival, µs.
+    pub latency_us: Vec<f64>,
+}
+
+/// The triggered barrier.
+pub struct PulseBarrier {
+    s: BarrierSettings,
+    cams: Vec<CamState>,
+    pending: BTreeMap<i64, Pending>,
+    /// Last pulse sent, in the current generation.
+    last_sent: i64,
+    generation: u64,
+    /// Session pulse of this generation's pulse 0.
+    base: i64,
+    /// Start of the first generation, µs (session pulse 0).
+    first_start_us: Option<u64>,
+    pub stats: SyncStats,
+    logged_late: bool,
+    /// Session pulse of the last frameset sent.
+    last_session: i64,
+}
+
+impl PulseBarrier {
+    pub fn new(cameras: usize, s: BarrierSettings) -> Self {
+        let cams = (0..cameras)
+            .map(|i| CamState {
+                anchor: None,
+                last_arrival_us: 0,
+                live: true,
+                latency_us: s.latency_us.get(i).copied().unwrap_or(0.0),
+            })
+            .collect();
+        PulseBarrier {
+            s,
+            cams,
+            pending: BTreeMap::new(),
+            last_sent: 0,
+            generation: 0,
+            base: 0,
+            first_start_us: None,
+            stats: SyncStats {
+                missing: vec![0; cameras],
+                readded: vec![0; cameras],
+                ..Default::default()
+            },
+            logged_late: false,
+            last_session: -1,
+        }
+    }
+
+    fn new_generation(&mut self, clock: &ClockView, out: &mut Vec<FrameSet>) {
+        // Whatever waits from the previous generation goes out now.
+        let keys: Vec<i64> = self.pending.keys().copied().collect();
+        for k in keys {
+            self.emit(k, out);
+        }
+        let first = *self.first_start_us.get_or_insert(clock.started_us);
+        self.base = ((clock.started_us as f64 - first as f64) / clock.period_us).round() as i64;
+        // The session never goes backwards, whatever the host clock says.
+        let floor = self.base_floor();
+        self.base = self.base.max(floor);
+        self.generation = clock.generation;
+        self.last_sent = 0;
+        for c in &mut self.cams {
+            c.anchor = None;
+        }
+    }
+
+    fn base_floor(&self) -> i64 {
+        self.last_session + 1
+    }
+
+    /// Adds a frame; completed framesets are appended to `out` in pulse order.
+    pub fn push(&mut self, f: Frame, clock: &ClockView, out: &mut Vec<FrameSet>) {
+        if clock.generation == 0 {
+            self.stats.stale_frames += 1;
+            return;
+        }
+        if clock.generation != self.generation {
+            self.new_generation(clock, out);
+        }
+        let ci = f.camera as usize;
+        if ci >= self.cams.len() {
+            return;
+        }
+        let exposure = f.arrival_us as f64 - self.cams[ci].latency_us;
+        if exposure < clock.started_us as f64 {
+            self.stats.stale_frames += 1;
+            return;
+        }
+        let by_clock = (clock.pulse_at(exposure) + 0.25).floor() as i64;
+        if by_clock < 1 {
+            // Exposed before the first pulse: a trigger from before the start.
+            self.stats.stale_frames += 1;
+            return;
+        }
+        let cam = &mut self.cams[ci];
+        if !cam.live {
+            cam.live = true;
+            self.stats.readded[ci] += 1;
+            tracing::info!(
+                camera = ci,
+                "camera delivering again: re-added to framesets"
+            );
+        }
+        cam.last_arrival_us = f.arrival_us;
+        let pulse = match cam.anchor {
+            None => {
+                // The first frame after the start belongs to pulse 1 unless the clock says later.
+                cam.anchor = Some((f.frame_counter, by_clock));
+                by_clock
+            }
+            Some((c0, p0)) => {
+                let by_counter = p0 + f.frame_counter as i64 - c0 as i64;
+                if by_counter != by_clock && clock.trusted() {
+                    self.stats.resyncs += 1;
+                    tracing::debug!(
+                        camera = ci,
+                        by_counter,
+                        by_clock,
+                        "frame counter disagrees with the clock model: re-anchored"
+                    );
+                    cam.anchor = Some((f.frame_counter, by_clock));
+                    by_clock
+                } else {
+                    by_counter
+                }
+            }
+        };
+        if pulse <= self.last_sent {
+            self.stats.late_frames += 1;
+            if !self.logged_late {
+                self.logged_late = true;
+                tracing::warn!(
+                    camera = ci,
+                    pulse,
+                    "frame arrived after its frameset was sent: dropped (further late frames are counted)"
+                );
+            }
+            return;
+        }
+        let n = self.cams.len();
+        let t_us = clock.host_us_of(pulse as f64).max(0.0) as u64;
+        let p = self.pending.entry(pulse).or_insert_with(|| Pending {
+            t_us,
+            frames: (0..n).map(|_| None).collect(),
+        });
+        if p.frames[ci].is_some() {
+            self.stats.duplicate_frames += 1;
+            return;
+        }
+        p.frames[ci] = Some(f);
+        // Complete when every live camera has delivered.
+        let done = self
+            .cams
+            .iter()
+            .enumerate()
+            .all(|(i, c)| !c.live || p.frames[i].is_some());
+        if done {
+            let older: Vec<i64> = self.pending.range(..=pulse).map(|(k, _)| *k).collect();
+            for k in older {
+                self.emit(k, out);
+            }
+        }
+    }
+
+    /// Sends framesets whose deadline has passed and marks silent cameras.
+    pub fn poll(&mut self, now_us: u64, out: &mut Vec<FrameSet>) {
+        for (i, c) in self.cams.iter_mut().enumerate() {
+            if c.live
+                && c.last_arrival_us > 0
+                && now_us.saturating_sub(c.last_arrival_us) > self.s.live_timeout_us
+            {
+                c.live = false;
+                tracing::warn!(
+                    camera = i,
+                    "camera silent: framesets go out without it until it returns"
+                );
+            }
+        }
+        let due: Vec<i64> = self
+            .pending
+            .iter()
+            .take_while(|(_, p)| now_us as f64 > p.t_us as f64 + self.s.deadline_us)
+            .map(|(k, _)| *k)
+            .collect();
+        for k in due {
+            self.emit(k, out);
+        }
+    }
+
+    fn emit(&mut self, k: i64, out: &mut Vec<FrameSet>) {
+        let Some(p) = self.pending.remove(&k) else {
+            return;
+        };
+        self.last_sent = self.last_sent.max(k);
+        let fs = FrameSet {
+            pulse: (self.base + k).max(0) as u64,
+            t_us: p.t_us,
+            frames: p.frames,
+        };
+        self.stats.framesets += 1;
+        if fs.complete() {
+            self.stats.complete += 1;
+        } else {
+            self.stats.incomplete += 1;
+            for (i, f) in fs.frames.iter().enumerate() {
+                if f.is_none() {
+                    self.stats.missing[i] += 1;
+                }
+            }
+        }
+        self.last_session = fs.pulse as i64;
+        out.push(fs);
+    }
+
+    /// Sends everything pending (at shutdown).
+    pub fn flush(&mut self, out: &mut Vec<FrameSet>) {
+        let keys: Vec<i64> = self.pending.keys().copied().collect();
+        for k in keys {
+            self.emit(k, out);
+        }
+    }
+
+    /// Framesets waiting for cameras.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+}
+
+/// Groups free-running frames by timestamp.
+pub struct FreeRunGrouper<T> {
+    queues: Vec<VecDeque<(f64, T)>>,
+    /// A frame joins only if it precedes the earliest second frame by this, µs.
+    margin_us: f64,
+    /// With a camera silent, groups go out once the oldest frame is this old, µs.
+    max_wait_us: f64,
+}
+
+impl<T> FreeRunGrouper<T> {
+    /// `period_us`: the cameras' nominal frame period.
+    pub fn new(cameras: usize, period_us: f64) -> Self {
+        Self {
+            queues: (0..cameras).map(|_| VecDeque::new()).collect(),
+            margin_us: period_us / 3.0,
+            max_wait_us: 3.0 * period_us,
+        }
+    }
+
+    pub fn push(&mut self, camera: usize, t_us: f64, item: T) {
+        if let Some(q) = self.queues.get_mut(camera) {
+            q.push_back((t_us, item));
+        }
+    }
+
+    /// Pops every group that can be decided at host time `now_us` (use
+    /// `f64::INFINITY` to drain). Each group: one optional item per camera.
+    pub fn pop(&mut self, now_us: f64, out: &mut Vec<Vec<Option<(f64, T)>>>) {
+        loop {
+            let oldest = self
+                .queues
+                .iter()
+                .filter_map(|q| q.front().map(|x| x.0))
+                .fold(f64::INFINITY, f64::min);
+            if !oldest.is_finite() {
+                return;
+            }
+            // Decidable when every camera shows its second frame, or the oldest has waited long enough.
+            let all_two = self.queues.iter().all(|q| q.len() >= 2);
+            if !all_two && now_us - oldest < self.max_wait_us {
+                return;
+            }
+            let lim = self
+                .queues
+                .iter()
+                .filter_map(|q| q.get(1).map(|x| x.0))
+                .fold(f64::INFINITY, f64::min);
+            let mut g: Vec<Option<(f64, T)>> = Vec::with_capacity(self.queues.len());
+            for q in &mut self.queues {
+                let take = q.front().is_some_and(|x| x.0 < lim - self.margin_us);
+                g.push(if take { q.pop_front() } else { None });
+            }
+            if g.iter().all(|x| x.is_none()) {
+                // Nothing precedes the limit by the margin: the oldest frame goes alone.
+                let i = self
+                    .queues
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, q)| q.front().map(|x| (i, x.0)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|x| x.0)
+                    .expect("oldest exists");
+                g[i] = self.queues[i].pop_front();
+            }
+            out.push(g);
+        }
+    }
+}

@@ -1,0 +1,245 @@
+//! The frame-sync barrier: triggered framesets from jittered, lossy,
+//! reordered camera streams, and free-running grouping checked against the
+//! real 4-webcam timestamps of Caliscope's test session.
+
+use proptest::prelude::*;
+use std::sync::Arc;
+use voxcap::acquire::{Frame, FramePool};
+use voxcap::sync::{BarrierSettings, ClockView, FrameSet, FreeRunGrouper, PulseBarrier};
+use voxcap::trigger::clock::ClockFit;
+
+const PERIOD: f64 = 1e6 / 30.0;
+
+fn frame(pool: &Arc<FramePool>, camera: u16, counter: u64, arrival_us: u64) -> Frame {
+    // Tests hold few frames at once; a larger pool would only hide leaks.
+    let pixels = pool.take().expect("pool big enough for the test");
+    Frame {
+        camera,
+        frame_counter: counter,
+        camera_timestamp_us: 0,
+        arrival_us,
+        width: 1,
+        height: 1,
+        pixels,
+    }
+}
+
+fn clock(generation: u64, started_us: u64) -> ClockView {
+    let fit = ClockFit {
+        gain_us: PERIOD,
+        offset_us: started_us as f64,
+        residual_rms_us: 300.0,
+        residual_max_us: 900.0,
+        samples: 50,
+    };
+    ClockView {
+        generation,
+        started_us,
+        period_us: PERIOD,
+        fit: Some(fit),
+    }
+}
+
+/// One camera event: (camera, counter, arrival µs, true pulse).
+type Event = (u16, u64, u64, u64);
+
+fn run(events: &[Event], cams: usize, clk: ClockView) -> (Vec<FrameSet>, PulseBarrier) {
+    let pool = FramePool::new(events.len() + 1, 1);
+    let settings = BarrierSettings {
+        deadline_us: 25_000.0,
+        live_timeout_us: 500_000,
+        latency_us: vec![0.0; cams],
+    };
+    let mut b = PulseBarrier::new(cams, settings);
+    let mut out = Vec::new();
+    let mut now = 0;
+    for &(c, counter, t, _) in events {
+        now = now.max(t);
+        b.poll(now, &mut out);
+        b.push(frame(&pool, c, counter, t), &clk, &mut out);
+    }
+    b.poll(now + 1_000_000, &mut out);
+    b.flush(&mut out);
+    (out, b)
+}
+
+#[test]
+fn every_frame_lands_on_its_pulse() {
+    // 4 cameras, 60 pulses, arrival 2–9 ms after the pulse, counters from
+    // arbitrary bases; camera 2 misses pulse 20's trigger; camera 3 is
+    // delivered out of order with camera 0.
+    let start = 10_000_000u64;
+    let mut ev: Vec<Event> = Vec::new();
+    for p in 1..=60u64 {
+        for c in 0..4u16 {
+            if c == 2 && p == 20 {
+                continue;
+            }
+            let skipped = if c == 2 && p > 20 { 1 } else { 0 };
+            let counter = 500 * c as u64 + p - skipped;
+            let t =
+                start + (p as f64 * PERIOD) as u64 + 2_000 + 1_700 * c as u64 + (p * 37 % 11) * 100;
+            ev.push((c, counter, t, p));
+        }
+    }
+    ev.sort_by_key(|e| e.2);
+    let (out, b) = run(&ev, 4, clock(1, start));
+    assert_eq!(out.len(), 60);
+    for (i, fs) in out.iter().enumerate() {
+        assert_eq!(fs.pulse, i as u64 + 1, "consecutive pulses from 1");
+        for f in fs.frames.iter().flatten() {
+            let truth = ev
+                .iter()
+                .find(|e| e.0 == f.camera && e.1 == f.frame_counter)
+                .unwrap()
+                .3;
+            assert_eq!(
+                truth, fs.pulse,
+                "camera {} frame {} on the wrong pulse",
+                f.camera, f.frame_counter
+            );
+        }
+    }
+    assert!(!out[19].complete() && out[19].frames[2].is_none());
+    assert_eq!(b.stats.incomplete, 1);
+    assert_eq!(b.stats.missing[2], 1);
+    assert_eq!(
+        b.stats.resyncs, 1,
+        "camera 2's counter re-anchored after the skipped trigger"
+    );
+}
+
+#[test]
+fn restarts_keep_session_pulses_increasing() {
+    let pool = FramePool::new(64, 1);
+    let settings = BarrierSettings {
+        deadline_us: 25_000.0,
+        live_timeout_us: 500_000,
+        latency_us: vec![0.0; 2],
+    };
+    let mut b = PulseBarrier::new(2, settings);
+    let mut out = Vec::new();
+    let s1 = 1_000_000u64;
+    for p in 1..=10u64 {
+        for c in 0..2 {
+            b.push(
+                frame(&pool, c, p, s1 + (p as f64 * PERIOD) as u64 + 3000),
+                &clock(1, s1),
+                &mut out,
+            );
+        }
+    }
+    drop(out.drain(..));
+    // The triggerbox restarted 2 s later: its counter begins at 1 again.
+    let s2 = s1 + 2_000_000;
+    for p in 1..=5u64 {
+        for c in 0..2 {
+            b.push(
+                frame(&pool, c, 100 + p, s2 + (p as f64 * PERIOD) as u64 + 3000),
+                &clock(2, s2),
+                &mut out,
+            );
+        }
+    }
+    let pulses: Vec<u64> = out.iter().map(|f| f.pulse).collect();
+    assert_eq!(pulses.len(), 5);
+    assert!(
+        pulses[0] > 10,
+        "after the first generation's pulses: {pulses:?}"
+    );
+    assert_eq!(pulses[0], 60 + 1, "2 s at 30 Hz later");
+    assert!(pulses.windows(2).all(|w| w[1] == w[0] + 1));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// Arbitrary drops, jitter and late deliveries: no frame is in two
+    /// framesets, none on a wrong pulse, pulses strictly increase, and every
+    /// frame is either in a frameset or counted as dropped.
+    #[test]
+    fn no_frame_twice_and_none_misplaced(
+        drops in proptest::collection::vec(any::<bool>(), 3 * 40),
+        jitter in proptest::collection::vec(0u64..20_000, 3 * 40),
+        late in proptest::collection::vec(0u64..100_000, 3 * 40),
+        late_mask in proptest::collection::vec(proptest::bool::weighted(0.05), 3 * 40),
+    ) {
+        let start = 5_000_000u64;
+        let mut ev: Vec<Event> = Vec::new();
+        for p in 1..=40u64 {
+            for c in 0..3u16 {
+                let i = (p as usize - 1) * 3 + c as usize;
+                if drops[i] && p % 3 == 0 { continue; }
+                let extra = if late_mask[i] { late[i] } else { 0 };
+                let t = start + (p as f64 * PERIOD) as u64 + 1000 + jitter[i] + extra;
+                ev.push((c, 10_000 * c as u64 + p, t, p));
+            }
+        }
+        ev.sort_by_key(|e| e.2);
+        let (out, b) = run(&ev, 3, clock(1, start));
+        let mut seen = std::collections::HashSet::new();
+        let mut last = 0;
+        let mut placed = 0u64;
+        for fs in &out {
+            prop_assert!(fs.pulse > last);
+            last = fs.pulse;
+            for f in fs.frames.iter().flatten() {
+                prop_assert!(seen.insert((f.camera, f.frame_counter)), "frame twice");
+                let truth = ev.iter().find(|e| e.0 == f.camera && e.1 == f.frame_counter).unwrap().3;
+                // Late frames may be re-anchored; frames within ¾ period of their pulse are exact.
+                let e = ev.iter().find(|e| e.0 == f.camera && e.1 == f.frame_counter).unwrap();
+                if e.2 < start + (truth as f64 * PERIOD) as u64 + 24_000 {
+                    prop_assert_eq!(truth, fs.pulse);
+                }
+                placed += 1;
+            }
+        }
+        prop_assert_eq!(placed + b.stats.late_frames + b.stats.duplicate_frames, ev.len() as u64);
+    }
+}
+
+#[test]
+fn free_run_grouping_matches_caliscope_sync_index() {
+    let csv = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/timestamps/caliscope_4webcam_timestamps.csv"
+    ))
+    .unwrap();
+    let mut rows: Vec<(u64, usize, f64)> = Vec::new();
+    for (i, line) in csv.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f.len(), 3, "line {}", i + 1);
+        rows.push((
+            f[0].parse().unwrap(),
+            f[1].parse().unwrap(),
+            f[2].parse::<f64>().unwrap() * 1e6,
+        ));
+    }
+    // Arrival order: by time, as a live grouper would see them.
+    let mut order = rows.clone();
+    order.sort_by(|a, b| a.2.total_cmp(&b.2));
+    let mut g = FreeRunGrouper::new(4, PERIOD);
+    let mut groups = Vec::new();
+    for (sync, cam, t) in &order {
+        g.push(*cam, *t, *sync);
+        g.pop(*t, &mut groups);
+    }
+    g.pop(f64::INFINITY, &mut groups);
+    let n_sync = rows
+        .iter()
+        .map(|r| r.0)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    assert_eq!(groups.len(), n_sync, "one group per sync_index");
+    let mut mixed = 0;
+    let mut members = 0;
+    for grp in &groups {
+        let ids: std::collections::BTreeSet<u64> = grp.iter().flatten().map(|x| x.1).collect();
+        members += grp.iter().flatten().count();
+        if ids.len() != 1 {
+            mixed += 1;
+        }
+    }
+    assert_eq!(members, rows.len(), "every frame grouped once");
+    assert_eq!(mixed, 0, "groups that mix sync indices");
+}
