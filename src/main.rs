@@ -181,7 +181,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let report = rt.block_on(voxcap::record::record(&cfg, &opts, shutdown_signal()))?;
             println!("{}", serde_json::to_string_pretty(&report)?);
-            Ok(if report.error.is_some() {
+            Ok(if let Some(e) = &report.error {
+                eprintln!(
+                    "voxcap: recording stopped ({}): {e}; the {} framesets before it are in {}",
+                    report.stopped_by, report.framesets_written, report.session
+                );
                 ExitCode::from(1)
             } else {
                 ExitCode::SUCCESS

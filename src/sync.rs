@@ -6,10 +6,18 @@
 //! host time best explains the frame's arrival (less the camera's known
 //! latency): the frame belongs to pulse `floor(x + 1/4)` where `x` is the
 //! fractional pulse at its exposure, so it may arrive up to ¾ of a period
-//! late or ¼ early. Each camera's own frame counter, anchored at its first
-//! frame after `S1`, must agree; when it does not (a skipped trigger, a
-//! camera that rebooted) the camera is re-anchored on the clock and the
-//! resync counted. A frameset goes out as soon as every live camera has
+//! late or ¼ early. After that first frame the camera's own frame counter
+//! decides (it is exact; host arrival times are not), checked against the
+//! clock: when a frame comes earlier than its counter allows (the host sees
+//! frames late, never early, so the anchor was late), when they disagree
+//! and the camera's own exposure timestamps side with the clock (a skipped
+//! trigger), or when the two disagree by the same
+//! amount on [`RESYNC_AFTER`] frames in a row, the camera is re-anchored on
+//! the clock and the resync counted; a single frame the host
+//! saw late keeps its counter's pulse. A camera that comes back after going
+//! silent (or whose counter jumps far from the clock) *settles* first: it
+//! rejoins framesets once [`RESYNC_AFTER`] frames in a row agree with one
+//! anchor, and the frames before that are dropped and counted. A frameset goes out as soon as every live camera has
 //! delivered, or when its deadline passes (missing cameras marked); a frame
 //! for a pulse already sent is late and dropped (counted); a camera never
 //! gives two frames to one frameset. Pulse numbers restart with each start
@@ -97,11 +105,20 @@ pub struct SyncStats {
     pub missing: Vec<u64>,
     /// Per camera: times it went silent and came back.
     pub readded: Vec<u64>,
+    /// Frames dropped while a camera settled on a new anchor (after a reopen).
+    pub settling_frames: u64,
 }
 
 struct CamState {
     /// (frame counter, pulse) of the anchor, in the current generation.
     anchor: Option<(u64, i64)>,
+    /// Consecutive frames on which the clock put the frame `.0` pulses away
+    /// from the counter's pulse (`.1` frames in a row).
+    disagreement: (i64, u32),
+    /// Settling on a new anchor: frames in a row that agreed so far.
+    settling: Option<u32>,
+    /// (counter, camera timestamp µs, pulse) of the last frame placed.
+    last_placed: Option<(u64, i64, i64)>,
     last_arrival_us: u64,
     live: bool,
     latency_us: f64,
@@ -111,6 +128,14 @@ struct Pending {
     t_us: u64,
     frames: Vec<Option<Frame>>,
 }
+
+/// Consecutive frames the clock model must disagree with a camera's frame
+/// counter, by the same number of pulses, before the camera is re-anchored.
+pub const RESYNC_AFTER: u32 = 3;
+/// A disagreement this large (in pulses) is no late frame but a counter that
+/// started over (a camera reopened faster than it was declared silent): the
+/// camera settles on a new anchor.
+pub const REANCHOR_AT_ONCE: i64 = 4;
 
 /// Settings of the triggered barrier.
 #[derive(Clone, Debug)]
@@ -146,6 +171,9 @@ impl PulseBarrier {
         let cams = (0..cameras)
             .map(|i| CamState {
                 anchor: None,
+                disagreement: (0, 0),
+                settling: None,
+                last_placed: None,
                 last_arrival_us: 0,
                 live: true,
                 latency_us: s.latency_us.get(i).copied().unwrap_or(0.0),
@@ -184,6 +212,9 @@ impl PulseBarrier {
         self.last_sent = 0;
         for c in &mut self.cams {
             c.anchor = None;
+            c.settling = None;
+            c.disagreement = (0, 0);
+            c.last_placed = None;
         }
     }
 
@@ -216,15 +247,40 @@ impl PulseBarrier {
             return;
         }
         let cam = &mut self.cams[ci];
-        if !cam.live {
-            cam.live = true;
-            self.stats.readded[ci] += 1;
-            tracing::info!(
-                camera = ci,
-                "camera delivering again: re-added to framesets"
-            );
-        }
         cam.last_arrival_us = f.arrival_us;
+        if !cam.live && cam.settling.is_none() {
+            // Whatever happened while it was silent (a reboot, a reopen), its
+            // counter starts over: it must settle on a new anchor first.
+            cam.settling = Some(0);
+        }
+        if let Some(agree) = cam.settling {
+            // Settling: the camera joins framesets again once RESYNC_AFTER
+            // frames in a row agree with one anchor, counter and clock alike
+            // (its first frames after a reopen may come late, or answer no
+            // pulse at all); until then its frames are dropped and counted.
+            let agrees = cam
+                .anchor
+                .is_some_and(|(c0, p0)| p0 + f.frame_counter as i64 - c0 as i64 == by_clock);
+            let agree = if agrees { agree + 1 } else { 1 };
+            if !agrees {
+                cam.anchor = Some((f.frame_counter, by_clock));
+            }
+            if agree < RESYNC_AFTER {
+                cam.settling = Some(agree);
+                self.stats.settling_frames += 1;
+                return;
+            }
+            cam.settling = None;
+            cam.disagreement = (0, 0);
+            if !cam.live {
+                cam.live = true;
+                self.stats.readded[ci] += 1;
+                tracing::info!(
+                    camera = ci,
+                    "camera delivering again: re-added to framesets"
+                );
+            }
+        }
         let pulse = match cam.anchor {
             None => {
                 // The first frame after the start belongs to pulse 1 unless the clock says later.
@@ -233,21 +289,86 @@ impl PulseBarrier {
             }
             Some((c0, p0)) => {
                 let by_counter = p0 + f.frame_counter as i64 - c0 as i64;
-                if by_counter != by_clock && clock.trusted() {
+                let off = by_clock - by_counter;
+                // The camera's own clock (exposure timestamps) tells how many
+                // trigger periods passed since its last frame: when that is not
+                // what its counter says, but is what the host clock says, the
+                // camera missed (or invented) a trigger: re-anchor now.
+                let camera_clock_says_skip = match cam.last_placed {
+                    Some((lc, lts, lp)) if f.camera_timestamp_us != 0 && lts != 0 => {
+                        let steps =
+                            ((f.camera_timestamp_us - lts) as f64 / clock.period_us).round() as i64;
+                        steps != f.frame_counter as i64 - lc as i64 && lp + steps == by_clock
+                    }
+                    _ => false,
+                };
+                if off == 0 || !clock.trusted() {
+                    cam.disagreement = (0, 0);
+                    by_counter
+                } else if off < 0 {
+                    // The host sees frames late, never early: a frame earlier
+                    // than the anchor predicts proves the anchor frame was late.
                     self.stats.resyncs += 1;
                     tracing::debug!(
                         camera = ci,
                         by_counter,
                         by_clock,
-                        "frame counter disagrees with the clock model: re-anchored"
+                        "frame earlier than its anchor allows: re-anchored"
                     );
                     cam.anchor = Some((f.frame_counter, by_clock));
+                    cam.disagreement = (0, 0);
                     by_clock
+                } else if camera_clock_says_skip {
+                    self.stats.resyncs += 1;
+                    tracing::debug!(
+                        camera = ci,
+                        by_counter,
+                        by_clock,
+                        "camera skipped a trigger (its timestamps agree with the clock model): re-anchored"
+                    );
+                    cam.anchor = Some((f.frame_counter, by_clock));
+                    cam.disagreement = (0, 0);
+                    by_clock
+                } else if off >= REANCHOR_AT_ONCE {
+                    // No late frame but a counter that started over: settle afresh.
+                    self.stats.resyncs += 1;
+                    tracing::debug!(
+                        camera = ci,
+                        by_counter,
+                        by_clock,
+                        "frame counter far from the clock model: settling on a new anchor"
+                    );
+                    cam.anchor = Some((f.frame_counter, by_clock));
+                    cam.settling = Some(1);
+                    self.stats.settling_frames += 1;
+                    return;
                 } else {
-                    by_counter
+                    // One frame the host saw late (or early) says nothing about the
+                    // counter: only a disagreement that holds frame after frame
+                    // (a missed trigger) re-anchors the camera.
+                    cam.disagreement = if cam.disagreement.0 == off {
+                        (off, cam.disagreement.1 + 1)
+                    } else {
+                        (off, 1)
+                    };
+                    if cam.disagreement.1 >= RESYNC_AFTER {
+                        self.stats.resyncs += 1;
+                        tracing::debug!(
+                            camera = ci,
+                            by_counter,
+                            by_clock,
+                            "frame counter disagrees with the clock model: re-anchored"
+                        );
+                        cam.anchor = Some((f.frame_counter, by_clock));
+                        cam.disagreement = (0, 0);
+                        by_clock
+                    } else {
+                        by_counter
+                    }
                 }
             }
         };
+        cam.last_placed = Some((f.frame_counter, f.camera_timestamp_us, pulse));
         if pulse <= self.last_sent {
             self.stats.late_frames += 1;
             if !self.logged_late {
@@ -325,6 +446,7 @@ impl PulseBarrier {
             self.stats.complete += 1;
         } else {
             self.stats.incomplete += 1;
+            tracing::debug!(pulse = fs.pulse, missing = ?fs.frames.iter().enumerate().filter(|(_, f)| f.is_none()).map(|(i, _)| i).collect::<Vec<_>>(), "incomplete frameset");
             for (i, f) in fs.frames.iter().enumerate() {
                 if f.is_none() {
                     self.stats.missing[i] += 1;

@@ -11,12 +11,23 @@ use voxcap::trigger::clock::ClockFit;
 const PERIOD: f64 = 1e6 / 30.0;
 
 fn frame(pool: &Arc<FramePool>, camera: u16, counter: u64, arrival_us: u64) -> Frame {
+    frame_ts(pool, camera, counter, arrival_us, 0)
+}
+
+/// A frame with the camera's exposure timestamp (its own clock, µs).
+fn frame_ts(
+    pool: &Arc<FramePool>,
+    camera: u16,
+    counter: u64,
+    arrival_us: u64,
+    camera_timestamp_us: i64,
+) -> Frame {
     // Tests hold few frames at once; a larger pool would only hide leaks.
     let pixels = pool.take().expect("pool big enough for the test");
     Frame {
         camera,
         frame_counter: counter,
-        camera_timestamp_us: 0,
+        camera_timestamp_us,
         arrival_us,
         width: 1,
         height: 1,
@@ -53,10 +64,12 @@ fn run(events: &[Event], cams: usize, clk: ClockView) -> (Vec<FrameSet>, PulseBa
     let mut b = PulseBarrier::new(cams, settings);
     let mut out = Vec::new();
     let mut now = 0;
-    for &(c, counter, t, _) in events {
+    for &(c, counter, t, p) in events {
         now = now.max(t);
         b.poll(now, &mut out);
-        b.push(frame(&pool, c, counter, t), &clk, &mut out);
+        // Each camera's clock has its own origin; it stamps the exposure, at the pulse.
+        let ts = 77_000_000 * (c as i64 + 1) + (p as f64 * PERIOD) as i64;
+        b.push(frame_ts(&pool, c, counter, t, ts), &clk, &mut out);
     }
     b.poll(now + 1_000_000, &mut out);
     b.flush(&mut out);

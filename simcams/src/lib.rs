@@ -10,4 +10,5 @@ pub mod motion;
 pub mod render;
 pub mod rig;
 pub mod session;
+pub mod stamp;
 pub mod triggerbox;

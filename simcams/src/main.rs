@@ -207,6 +207,7 @@ fn run_triggerbox(opts: simcams::triggerbox::DeviceOptions) -> anyhow::Result<()
     let link = opts.link.clone();
     let dev = simcams::triggerbox::SimTriggerbox::start(opts)?;
     println!("triggerbox on {}", link.display());
+    println!("ready");
     use std::io::Write;
     std::io::stdout().flush()?;
     wait_for_signal()?;
@@ -350,6 +351,14 @@ fn run_room(config: &std::path::Path, faults: &[String]) -> anyhow::Result<()> {
     wait_for_signal()?;
     if let Some(d) = dev {
         d.stop()?;
+    }
+    #[cfg(feature = "gige")]
+    for c in &cams {
+        println!(
+            "{}: {} triggers taken",
+            c.serial,
+            c.triggers.load(std::sync::atomic::Ordering::Relaxed)
+        );
     }
     Ok(())
 }

@@ -145,9 +145,55 @@ impl Unwrap32 {
     }
 }
 
+/// Unwraps GigE Vision stream block ids into a frame counter that never
+/// goes back. GVSP 1.x block ids are 16 bits and skip 0 (…, 65534, 65535,
+/// 1, 2, …); GEV 2.x extended ids are 64 bits and never wrap, so values
+/// above 65535 pass through. Aravis's fake camera starts near the top of
+/// the 16-bit range, so a recording meets the wrap within seconds.
+#[derive(Default)]
+pub struct BlockIdUnwrap {
+    last: Option<u64>,
+    laps: u64,
+}
+
+impl BlockIdUnwrap {
+    pub fn push(&mut self, id: u64) -> u64 {
+        if id > 0xFFFF {
+            return id;
+        }
+        if let Some(l) = self.last
+            && id < l
+            && l - id > 0x8000
+        {
+            self.laps += 1;
+        }
+        self.last = Some(id);
+        // 65535 ids per lap (0 is never used).
+        self.laps * 0xFFFF + id
+    }
+
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gvsp_block_ids_unwrap_across_the_16_bit_wrap() {
+        let mut u = BlockIdUnwrap::default();
+        let seq: Vec<u64> = [65533u64, 65534, 65535, 1, 2, 4]
+            .iter()
+            .map(|&i| u.push(i))
+            .collect();
+        assert_eq!(seq, [65533, 65534, 65535, 65536, 65537, 65539]);
+        // A frame that arrived out of order stays behind, not a lap ahead.
+        assert_eq!(u.push(3), 65538);
+        // Extended (64-bit) ids are already monotonic.
+        assert_eq!(u.push(1 << 40), 1 << 40);
+    }
 
     #[test]
     fn grey_and_yuyv_strides() {

@@ -43,6 +43,7 @@ pub struct GigeCamera {
     stream: Option<Stream>,
     lost: Arc<AtomicBool>,
     last_frame_id: Option<u64>,
+    block_ids: super::convert::BlockIdUnwrap,
 }
 
 impl GigeCamera {
@@ -53,6 +54,7 @@ impl GigeCamera {
             stream: None,
             lost: Arc::new(AtomicBool::new(false)),
             last_frame_id: None,
+            block_ids: Default::default(),
         }
     }
 
@@ -138,6 +140,7 @@ impl CameraSource for GigeCamera {
         self.cam = Some(cam);
         self.stream = Some(stream);
         self.last_frame_id = None;
+        self.block_ids.reset();
         Ok(())
     }
 
@@ -180,7 +183,7 @@ impl CameraSource for GigeCamera {
                 // back to the stream below; `want <= len` was checked above.
                 let data = unsafe { std::slice::from_raw_parts(ptr as *const u8, want) };
                 px.copy_from_slice(data);
-                let id = buf.frame_id();
+                let id = self.block_ids.push(buf.frame_id());
                 self.last_frame_id = Some(id);
                 Some(Frame {
                     camera: self.s.index,

@@ -354,6 +354,14 @@ impl SessionWriter {
         std::fs::rename(&tmp, &path).map_err(|e| SessionError::io(&path, e))
     }
 
+    /// Forces the frames written so far onto the disk (`fdatasync`).
+    pub fn sync(&mut self) -> Result<(), SessionError> {
+        self.frames
+            .file
+            .sync_data()
+            .map_err(|e| SessionError::io(&self.frames.path, e))
+    }
+
     /// Flushes everything to disk and records the frameset count in the manifest.
     pub fn finish(mut self) -> Result<WriterStats, SessionError> {
         let sync = |f: &File, p: &Path| f.sync_all().map_err(|e| SessionError::io(p, e));
