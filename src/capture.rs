@@ -98,10 +98,10 @@ impl Capture {
                     unplug.push(None);
                     sources.push(gige_source(cfg, i, acq, mode)?);
                 }
-                Backend::V4l2 => anyhow::bail!(
-                    "camera {}: the v4l2 backend's device code is not written yet (conversions and timestamps are: src/acquire/convert.rs)",
-                    cam.id
-                ),
+                Backend::V4l2 => {
+                    unplug.push(None);
+                    sources.push(v4l2_source(cfg, i, acq, mode)?);
+                }
             }
         }
         let wire = if edge_txs.is_empty() {
@@ -293,6 +293,56 @@ fn gige_source(
             stream_buffers: cfg.raw.acquisition.buffers_per_camera.max(4),
         },
     )))
+}
+
+/// A V4L2 camera: free-running only (V4L2 has no trigger input).
+#[cfg(feature = "v4l2")]
+fn v4l2_source(
+    cfg: &Config,
+    i: usize,
+    acq: Option<&voxcap_core::config::CameraAcquisition>,
+    mode: TriggerMode,
+) -> anyhow::Result<Box<dyn CameraSource>> {
+    let cam = &cfg.rig.cameras[i];
+    if mode != TriggerMode::FreeRun {
+        anyhow::bail!(
+            "{}: camera {:?} is a v4l2 camera, which cannot be triggered: set trigger.mode = \"free-run\"",
+            cfg.source.display(),
+            cam.id
+        );
+    }
+    let device = acq.and_then(|a| a.device.clone()).ok_or_else(|| {
+        anyhow::anyhow!(
+            "{}: acquisition.camera {:?}: a v4l2 camera needs `device` (e.g. /dev/video0)",
+            cfg.source.display(),
+            cam.id
+        )
+    })?;
+    Ok(Box::new(acquire::v4l2::V4l2Camera::new(
+        acquire::v4l2::V4l2Settings {
+            id: cam.id.clone(),
+            index: i as u16,
+            device,
+            width: cam.width(),
+            height: cam.height(),
+            rate_hz: cfg.rig.rate_hz,
+            buffers: cfg.raw.acquisition.buffers_per_camera.max(4) as u32,
+        },
+    )))
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn v4l2_source(
+    cfg: &Config,
+    i: usize,
+    _acq: Option<&voxcap_core::config::CameraAcquisition>,
+    _mode: TriggerMode,
+) -> anyhow::Result<Box<dyn CameraSource>> {
+    anyhow::bail!(
+        "{}: camera {:?} uses the v4l2 backend: rebuild voxcap with `--features v4l2` (needs libclang-dev)",
+        cfg.source.display(),
+        cfg.rig.cameras[i].id
+    )
 }
 
 #[cfg(not(feature = "gige"))]

@@ -18,6 +18,7 @@ pub mod convert;
 #[cfg(feature = "gige")]
 pub mod gige;
 pub mod sim;
+pub mod v4l2;
 
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use serde::Serialize;
