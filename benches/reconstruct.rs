@@ -60,7 +60,8 @@ fn bench(c: &mut Criterion) {
     // Segment once up front, so the carve benches have real silhouettes
     // even when the silhouette bench is filtered out.
     for (i, f) in frames.iter().enumerate() {
-        seg.segment(&model.cams[i], f, &cfg, i, &mut sils[i]).unwrap();
+        seg.segment(&model.cams[i], f, &cfg, i, &mut sils[i])
+            .unwrap();
     }
     c.bench_function("silhouettes_paper16", |b| {
         b.iter(|| {

@@ -309,10 +309,12 @@ fn a_full_disk_stops_the_recording_and_keeps_what_was_written() {
         serde_json::from_str(&std::fs::read_to_string(out.join("record.json")).unwrap()).unwrap();
     assert_eq!(report["stopped_by"], "write-error");
     let written = u(&report["framesets_written"]);
-    // lab8 raw framesets are 8 × 648×490 = 2.54 MB: 15 fit under 40 MB.
+    // lab8 raw framesets are at most 8 × 648×490 = 2.54 MB: the writer got
+    // close to the 40 MB limit and no further.
+    let bytes = u(&report["bytes"]);
     assert!(
-        (10..=15).contains(&written),
-        "{written} framesets before the error"
+        written >= 10 && (30_000_000..=40_000_000).contains(&bytes),
+        "{written} framesets, {bytes} bytes before the error"
     );
     // Every frameset before the error reads back; the torn one at the end is reported, not read.
     let r = SessionReader::open(&out).unwrap();
@@ -478,6 +480,67 @@ mod gige {
         let k = &r.rig().cameras[0].intrinsics;
         assert_eq!((k.width, k.height), (648, 490));
         assert_stamps(&r);
+    }
+
+    #[test]
+    fn lost_packets_are_counted_and_broken_frames_never_recorded() {
+        let _one = one_at_a_time();
+        let dir = tempfile::tempdir().unwrap();
+        let (cfg, link) = gige_config(dir.path(), "lab4.toml", 4);
+        // 0.1 % of stream packets lost: about one frame in five (a 648×490
+        // frame is some 200 packets) arrives incomplete.
+        let (_cams, _) = Peer::start({
+            let mut c = Command::new(simcams_bin());
+            c.args(["fake-gige", "--count", "4", "--lost-packet-ratio", "0.001"]);
+            c
+        });
+        let (_tb, _) = Peer::start({
+            let mut c = Command::new(simcams_bin());
+            c.arg("triggerbox")
+                .arg("--link")
+                .arg(&link)
+                .args(["--gige", "VXC01,VXC02,VXC03,VXC04"]);
+            c
+        });
+        let out = dir.path().join("s");
+        let report = record(&cfg, &out, &["--seconds", "5"]);
+        let n = u(&report["framesets_written"]);
+        // Every pulse has a frameset with the cameras whose frames were whole
+        // (a pulse whose frames were all lost, about 1 in 600, has none).
+        let span = u(&report["pulse_last"]) - u(&report["pulse_first"]) + 1;
+        assert!(
+            n <= span && span <= n + 2,
+            "{n} framesets over {span} pulses"
+        );
+        for c in report["cameras"].as_array().unwrap() {
+            let (lost, missing) = (u(&c["incomplete_buffers"]), u(&c["missing"]));
+            assert!(lost >= 5, "{c}");
+            assert_eq!(
+                u(&c["drops"]),
+                lost,
+                "incomplete buffers are the only drops: {c}"
+            );
+            // Each frame lost (an incomplete buffer, or a block id that never
+            // arrived) costs its frameset that camera; the priming frame and
+            // frames from before S1 may be among them. (A pulse that lost all
+            // four frames has no frameset, so nobody counts it missing; a frame
+            // lost with no block id before or after it in the run, at its very
+            // start or end, shows only as missing.)
+            assert!(missing <= lost + 1 && lost <= missing + 4, "{c}");
+            // Every frame the camera sent is accounted for, whole or lost: one
+            // per pulse, plus the priming frame and any from before S1.
+            let seen = u(&c["frames"]) + lost;
+            assert!(seen > span && seen <= span + 3, "{c}");
+        }
+        // What was recorded is whole: every frame carries its own pulse's stamp.
+        let r = SessionReader::open(&out).unwrap();
+        let (mut scratch, mut px) = (Vec::new(), Vec::new());
+        for (i, fs) in r.index().iter().enumerate() {
+            for f in &fs.frames {
+                assert!(r.read_frame(i, f.camera, &mut scratch, &mut px).unwrap());
+                assert_eq!(simcams::stamp::read(&px), Some(fs.pulse as u32));
+            }
+        }
     }
 
     #[test]

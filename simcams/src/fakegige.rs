@@ -287,6 +287,12 @@ impl FakeGige {
         })
     }
 
+    /// Makes the camera drop each stream packet with probability `ratio`
+    /// (Aravis's fake camera does not resend them): lossy wire for tests.
+    pub fn set_lost_packet_ratio(&self, ratio: f64) {
+        self._gv.set_gvsp_lost_ratio(ratio);
+    }
+
     /// The Aravis device id voxcap opens it by.
     pub fn device_id(&self) -> String {
         format!("Aravis-Fake-{}", self.serial)

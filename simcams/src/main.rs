@@ -111,6 +111,9 @@ enum Cmd {
         /// Run one camera in this process (what each child does).
         #[arg(long, hide = true)]
         single: Option<usize>,
+        /// Probability that the camera drops a stream packet (packet loss on the wire).
+        #[arg(long, default_value_t = 0.0)]
+        lost_packet_ratio: f64,
     },
     /// Start every simulated device a voxcap config names (its fake GigE
     /// cameras, its triggerbox at `trigger.device`) until SIGINT/SIGTERM.
@@ -218,12 +221,21 @@ fn run_triggerbox(opts: simcams::triggerbox::DeviceOptions) -> anyhow::Result<()
 }
 
 #[cfg(feature = "gige")]
-fn run_fake_gige(count: usize, first: usize, single: Option<usize>) -> anyhow::Result<()> {
+fn run_fake_gige(
+    count: usize,
+    first: usize,
+    single: Option<usize>,
+    lost: f64,
+) -> anyhow::Result<()> {
     use std::io::Write;
     block_signals()?;
+    if !(0.0..=1.0).contains(&lost) {
+        anyhow::bail!("--lost-packet-ratio {lost}: expected a probability from 0 to 1");
+    }
     if let Some(i) = single {
         let (serial, addr) = simcams::fakegige::nth(i);
         let cam = simcams::fakegige::FakeGige::start(&serial, addr)?;
+        cam.set_lost_packet_ratio(lost);
         println!("{} {} {}", cam.serial, cam.device_id(), cam.address);
         std::io::stdout().flush()?;
         wait_for_signal()?;
@@ -241,6 +253,7 @@ fn run_fake_gige(count: usize, first: usize, single: Option<usize>) -> anyhow::R
         simcams::fakegige::ensure_loopback_address(addr)?;
         let child = std::process::Command::new(&exe)
             .args(["fake-gige", "--single", &i.to_string()])
+            .args(["--lost-packet-ratio", &lost.to_string()])
             .stdout(std::process::Stdio::null())
             .spawn()?;
         children.push((serial, addr, child));
@@ -289,7 +302,12 @@ fn run_fake_gige(count: usize, first: usize, single: Option<usize>) -> anyhow::R
 }
 
 #[cfg(not(feature = "gige"))]
-fn run_fake_gige(_count: usize, _first: usize, _single: Option<usize>) -> anyhow::Result<()> {
+fn run_fake_gige(
+    _count: usize,
+    _first: usize,
+    _single: Option<usize>,
+    _lost: f64,
+) -> anyhow::Result<()> {
     anyhow::bail!(
         "fake GigE cameras need Aravis: rebuild simcams with `--features gige` (and libaravis-dev installed)"
     )
@@ -394,7 +412,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             count,
             first,
             single,
-        } => run_fake_gige(count, first, single),
+            lost_packet_ratio,
+        } => run_fake_gige(count, first, single, lost_packet_ratio),
         Cmd::Room { config, faults } => run_room(&config, &faults),
         Cmd::Rig {
             cameras,

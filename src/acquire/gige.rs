@@ -44,6 +44,8 @@ pub struct GigeCamera {
     lost: Arc<AtomicBool>,
     last_frame_id: Option<u64>,
     block_ids: super::convert::BlockIdUnwrap,
+    /// Incomplete buffers since the last complete one.
+    incomplete_since_last: u64,
 }
 
 impl GigeCamera {
@@ -55,6 +57,7 @@ impl GigeCamera {
             lost: Arc::new(AtomicBool::new(false)),
             last_frame_id: None,
             block_ids: Default::default(),
+            incomplete_since_last: 0,
         }
     }
 
@@ -141,6 +144,7 @@ impl CameraSource for GigeCamera {
         self.stream = Some(stream);
         self.last_frame_id = None;
         self.block_ids.reset();
+        self.incomplete_since_last = 0;
         Ok(())
     }
 
@@ -166,9 +170,25 @@ impl CameraSource for GigeCamera {
         let arrival = now_us();
         let status = buf.status();
         let result = if status != BufferStatus::Success {
+            // (An incomplete buffer's block id is not trusted: it may be 0.)
             counters.dropped(&self.s.id, DropReason::Incomplete, logged);
+            self.incomplete_since_last += 1;
             None
         } else {
+            // Block ids the camera used that reached us as no buffer at all (a
+            // lost leader packet loses the whole frame): packet loss too.
+            let id = self.block_ids.push(buf.frame_id());
+            if let Some(last) = self.last_frame_id
+                && id > last + 1
+                && id - last < 1 << 16
+            {
+                let unseen = (id - last - 1).saturating_sub(self.incomplete_since_last);
+                for _ in 0..unseen {
+                    counters.dropped(&self.s.id, DropReason::Incomplete, logged);
+                }
+            }
+            self.last_frame_id = Some(id);
+            self.incomplete_since_last = 0;
             let (ptr, len) = buf.data();
             let want = (self.s.width * self.s.height) as usize;
             if len < want
@@ -183,8 +203,6 @@ impl CameraSource for GigeCamera {
                 // back to the stream below; `want <= len` was checked above.
                 let data = unsafe { std::slice::from_raw_parts(ptr as *const u8, want) };
                 px.copy_from_slice(data);
-                let id = self.block_ids.push(buf.frame_id());
-                self.last_frame_id = Some(id);
                 Some(Frame {
                     camera: self.s.index,
                     frame_counter: id,
