@@ -81,6 +81,34 @@ impl Capture {
         } else {
             None
         };
+        // Replayed cameras share one session reader.
+        let replay = match &cfg.raw.acquisition.replay {
+            Some(dir)
+                if rig
+                    .cameras
+                    .iter()
+                    .any(|c| backend_of(cfg, &c.id) == Backend::Replay) =>
+            {
+                let r = voxcap_core::session::SessionReader::open(dir)?;
+                let cams = &r.rig().cameras;
+                let fits = cams.len() == rig.cameras.len()
+                    && cams
+                        .iter()
+                        .zip(&rig.cameras)
+                        .all(|(a, b)| (a.width(), a.height()) == (b.width(), b.height()));
+                if !fits {
+                    anyhow::bail!(
+                        "{}: acquisition.replay {}: its {} cameras do not match the config's rig of {} (same count and image sizes needed)",
+                        cfg.source.display(),
+                        dir.display(),
+                        cams.len(),
+                        rig.cameras.len()
+                    );
+                }
+                Some(Arc::new(r))
+            }
+            _ => None,
+        };
         let mut edge_txs = Vec::new();
         let mut sources: Vec<Box<dyn CameraSource>> = Vec::new();
         let mut unplug = Vec::new();
@@ -97,6 +125,19 @@ impl Capture {
                 Backend::Gige => {
                     unplug.push(None);
                     sources.push(gige_source(cfg, i, acq, mode)?);
+                }
+                Backend::Replay => {
+                    let reader = replay.clone().ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "{}: camera {}: backend replay needs acquisition.replay",
+                            cfg.source.display(),
+                            cam.id
+                        )
+                    })?;
+                    let (tx, rx) = crossbeam_channel::bounded(2);
+                    edge_txs.push(tx);
+                    unplug.push(None);
+                    sources.push(Box::new(acquire::replay::ReplayCamera::new(reader, i, rx)));
                 }
                 Backend::V4l2 => {
                     unplug.push(None);
@@ -153,7 +194,9 @@ impl Capture {
                     .cameras
                     .iter()
                     .zip(&cameras)
-                    .filter(|(c, _)| backend_of(cfg, &c.id) != Backend::Sim)
+                    .filter(|(c, _)| {
+                        !matches!(backend_of(cfg, &c.id), Backend::Sim | Backend::Replay)
+                    })
                     .map(|(_, t)| t.trigger.clone())
                     .collect();
                 let gap = Duration::from_millis(cfg.raw.trigger.start_gap_ms.min(1000));

@@ -93,7 +93,16 @@ pub async fn record(
         pixel_format: voxcap_core::session::PixelFormat::Mono8,
         codec: cfg.raw.recording.codec,
         // A simulated room shows the empty room first; a real one is learnt by `voxcap background`.
-        background_framesets: if sim {
+        background_framesets: if cfg.raw.acquisition.backend == Backend::Replay {
+            // Pulse 1 replays the source's first frameset: its empty room leads here too.
+            cfg.raw
+                .acquisition
+                .replay
+                .as_ref()
+                .and_then(|d| voxcap_core::session::SessionReader::open(d).ok())
+                .map(|r| r.manifest().background_framesets)
+                .unwrap_or(0)
+        } else if sim {
             cfg.raw
                 .simulate
                 .as_ref()

@@ -102,6 +102,10 @@ fn bad_configs_name_file_key_and_value() {
         |t| t.replace("[volume]", "[volume\n"),
         &["voxcap.toml:", "not valid TOML"],
     );
+    check_bad(
+        |t| t.replace("backend = \"sim\"", "backend = \"replay\""),
+        &["voxcap.toml", "acquisition.replay", "session directory"],
+    );
     // An error inside the rig file names the rig file and the camera.
     let d = config_dir();
     let rig = std::fs::read_to_string(d.path().join("rigs/paper16.toml")).unwrap();

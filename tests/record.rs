@@ -201,6 +201,59 @@ fn software_trigger_records_every_pulse_from_virtual_cameras() {
 }
 
 #[test]
+fn a_replayed_session_records_back_byte_for_byte() {
+    let _one = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    // A 25-frameset session of the simulated room (5 empty), then virtual cameras
+    // playing it back on the software trigger, recorded again: 30 pulses, so
+    // the playback loops once.
+    let cfg0 = voxcap_core::config::Config::load(&repo().join("config/voxcap.toml")).unwrap();
+    let rig = voxcap_core::rig::Rig::load(&repo().join("config/rigs/lab8.toml")).unwrap();
+    let src = dir.path().join("src");
+    let job = simcams::session::RenderJob {
+        motion: "builtin:arms".into(),
+        frames: 20,
+        background_frames: 5,
+        masks: false,
+        codec: voxcap_core::session::Codec::Png,
+        settings: Default::default(),
+        volume: cfg0.volume,
+    };
+    simcams::session::render_session(&rig, &job, &src).unwrap();
+    let cfg = write_config(
+        dir.path(),
+        "lab8.toml",
+        &format!(
+            "[trigger]\nmode = \"software\"\n\n[acquisition]\nbackend = \"replay\"\nreplay = {:?}\n\n\
+             [recording]\ncodec = \"raw\"\n",
+            src.display().to_string()
+        ),
+    );
+    let out = dir.path().join("s");
+    let report = record(&cfg, &out, &["--framesets", "30"]);
+    let r = assert_lossless(&out, &report, 8);
+    assert_eq!(u(&report["pulse_first"]), 1);
+    let s = SessionReader::open(&src).unwrap();
+    assert_eq!(
+        r.manifest().background_framesets,
+        s.manifest().background_framesets
+    );
+    let (mut scratch, mut a, mut b) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, fs) in r.index().iter().enumerate() {
+        let k = (fs.pulse as usize - 1) % s.len();
+        for c in 0..8 {
+            assert!(r.read_frame(i, c, &mut scratch, &mut a).unwrap());
+            assert!(s.read_frame(k, c, &mut scratch, &mut b).unwrap());
+            assert!(
+                a == b,
+                "pulse {} camera {c}: not the source's frameset {k}",
+                fs.pulse
+            );
+        }
+    }
+}
+
+#[test]
 fn sigint_closes_the_session_cleanly() {
     let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();

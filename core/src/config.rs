@@ -269,6 +269,9 @@ pub enum Backend {
     Gige,
     /// Video4Linux2 (build with `--features v4l2`).
     V4l2,
+    /// Virtual cameras playing back a recorded session (`acquisition.replay`),
+    /// one frame per trigger pulse, in the session's order (looping).
+    Replay,
 }
 
 /// `[acquisition]`.
@@ -284,6 +287,9 @@ pub struct AcquisitionConfig {
     /// Per-camera settings, matched to rig cameras by `id`.
     #[serde(default, rename = "camera")]
     pub cameras: Vec<CameraAcquisition>,
+    /// Backend `replay`: the session directory the virtual cameras play back.
+    #[serde(default)]
+    pub replay: Option<PathBuf>,
 }
 
 fn default_pool() -> usize {
@@ -294,6 +300,7 @@ impl Default for AcquisitionConfig {
     fn default() -> Self {
         Self {
             backend: Backend::default(),
+            replay: None,
             buffers_per_camera: default_pool(),
             cameras: Vec::new(),
         }
@@ -869,7 +876,14 @@ impl Config {
                 ));
             }
         }
-        if acq.backend != Backend::Sim {
+        if acq.backend == Backend::Replay && acq.replay.is_none() {
+            return Err(ConfigError::new(
+                path,
+                "acquisition.replay",
+                "backend \"replay\" needs the session directory to play back",
+            ));
+        }
+        if !matches!(acq.backend, Backend::Sim | Backend::Replay) {
             for cam in &rig.cameras {
                 if !acq.cameras.iter().any(|c| c.id == cam.id) {
                     return Err(ConfigError::new(
@@ -957,6 +971,9 @@ impl Config {
         }
         if let Some(d) = &raw.recording.dir {
             raw.recording.dir = Some(resolve(d));
+        }
+        if let Some(d) = &raw.acquisition.replay {
+            raw.acquisition.replay = Some(resolve(d));
         }
         if !(1..=100_000).contains(&raw.recording.queue_depth) {
             return Err(ConfigError::new(

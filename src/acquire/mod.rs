@@ -17,6 +17,7 @@
 pub mod convert;
 #[cfg(feature = "gige")]
 pub mod gige;
+pub mod replay;
 pub mod sim;
 pub mod v4l2;
 
