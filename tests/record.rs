@@ -162,13 +162,25 @@ fn assert_lossless(session: &Path, report: &serde_json::Value, cameras: usize) -
     r
 }
 
-/// A config over `rig` with the given extra TOML.
+/// A config over `rig` with the given extra TOML. Virtual cameras render
+/// (or decode) their frames on this host's two cores, next to the recorder,
+/// so their frames arrive with its scheduling jitter: unless `body` sets its
+/// own, the frameset deadline is 60 ms (25 ms by default, for cameras that
+/// bring their own compute).
 fn write_config(dir: &Path, rig: &str, body: &str) -> PathBuf {
     let p = dir.join("voxcap.toml");
     let rig = repo().join("config/rigs").join(rig);
+    let sync = if body.contains("[sync]") {
+        ""
+    } else {
+        "\n[sync]\ndeadline_ms = 60.0\n"
+    };
     std::fs::write(
         &p,
-        format!("[rig]\nfile = {:?}\n\n{body}", rig.display().to_string()),
+        format!(
+            "[rig]\nfile = {:?}\n\n{body}{sync}",
+            rig.display().to_string()
+        ),
     )
     .unwrap();
     p
