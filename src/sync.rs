@@ -302,33 +302,17 @@ impl PulseBarrier {
                     }
                     _ => false,
                 };
-                if off == 0 || !clock.trusted() {
+                let reanchor = if off == 0 || !clock.trusted() {
                     cam.disagreement = (0, 0);
-                    by_counter
+                    None
                 } else if off < 0 {
                     // The host sees frames late, never early: a frame earlier
                     // than the anchor predicts proves the anchor frame was late.
-                    self.stats.resyncs += 1;
-                    tracing::debug!(
-                        camera = ci,
-                        by_counter,
-                        by_clock,
-                        "frame earlier than its anchor allows: re-anchored"
-                    );
-                    cam.anchor = Some((f.frame_counter, by_clock));
-                    cam.disagreement = (0, 0);
-                    by_clock
+                    Some("frame earlier than its anchor allows: re-anchored")
                 } else if camera_clock_says_skip {
-                    self.stats.resyncs += 1;
-                    tracing::debug!(
-                        camera = ci,
-                        by_counter,
-                        by_clock,
-                        "camera skipped a trigger (its timestamps agree with the clock model): re-anchored"
-                    );
-                    cam.anchor = Some((f.frame_counter, by_clock));
-                    cam.disagreement = (0, 0);
-                    by_clock
+                    Some(
+                        "camera skipped a trigger (its timestamps agree with the clock model): re-anchored",
+                    )
                 } else if off >= REANCHOR_AT_ONCE {
                     // No late frame but a counter that started over: settle afresh.
                     self.stats.resyncs += 1;
@@ -351,20 +335,18 @@ impl PulseBarrier {
                     } else {
                         (off, 1)
                     };
-                    if cam.disagreement.1 >= RESYNC_AFTER {
+                    (cam.disagreement.1 >= RESYNC_AFTER)
+                        .then_some("frame counter disagrees with the clock model: re-anchored")
+                };
+                match reanchor {
+                    Some(why) => {
                         self.stats.resyncs += 1;
-                        tracing::debug!(
-                            camera = ci,
-                            by_counter,
-                            by_clock,
-                            "frame counter disagrees with the clock model: re-anchored"
-                        );
+                        tracing::debug!(camera = ci, by_counter, by_clock, "{why}");
                         cam.anchor = Some((f.frame_counter, by_clock));
                         cam.disagreement = (0, 0);
                         by_clock
-                    } else {
-                        by_counter
                     }
+                    None => by_counter,
                 }
             }
         };

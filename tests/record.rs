@@ -598,14 +598,7 @@ mod gige {
             assert!(seen > span && seen <= span + 3, "{c}");
         }
         // What was recorded is whole: every frame carries its own pulse's stamp.
-        let r = SessionReader::open(&out).unwrap();
-        let (mut scratch, mut px) = (Vec::new(), Vec::new());
-        for (i, fs) in r.index().iter().enumerate() {
-            for f in &fs.frames {
-                assert!(r.read_frame(i, f.camera, &mut scratch, &mut px).unwrap());
-                assert_eq!(simcams::stamp::read(&px), Some(fs.pulse as u32));
-            }
-        }
+        assert_stamps(&SessionReader::open(&out).unwrap());
     }
 
     #[test]
@@ -692,18 +685,6 @@ mod gige {
             tail.iter().all(|f| f.frames.len() == 4),
             "camera 2 not back in the last 2 s"
         );
-        let (mut scratch, mut px) = (Vec::new(), Vec::new());
-        for (i, fs) in r.index().iter().enumerate() {
-            for f in &fs.frames {
-                assert!(r.read_frame(i, f.camera, &mut scratch, &mut px).unwrap());
-                assert_eq!(
-                    simcams::stamp::read(&px),
-                    Some(fs.pulse as u32),
-                    "camera {} pulse {}",
-                    f.camera,
-                    fs.pulse
-                );
-            }
-        }
+        assert_stamps(&r);
     }
 }
