@@ -54,6 +54,17 @@ enum Cmd {
         /// `[track] profile = FILE`).
         #[arg(long)]
         save_profile: Option<PathBuf>,
+        /// Serve the viewer and the WebSocket pose stream (`/ws`) on this
+        /// address (default: the config's `http.listen`), and send the
+        /// config's OSC/VMC outputs.
+        #[arg(long, num_args = 0..=1, default_missing_value = "config")]
+        serve: Option<String>,
+        /// With --serve: start only when this many WebSocket clients are connected.
+        #[arg(long, default_value_t = 0, requires = "serve")]
+        wait_clients: usize,
+        /// With --serve: keep serving the last pose this many seconds after the end.
+        #[arg(long, default_value_t = 0.0, requires = "serve")]
+        linger_s: f64,
     },
     /// Record a session from the cameras a config names.
     Record {
@@ -84,6 +95,26 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Convert a poses JSONL file (from `replay --poses` or the daemon) to BVH, C3D or TRC.
+    Export {
+        poses: PathBuf,
+        /// `bvh`, `c3d`, `trc` or `jsonl`.
+        #[arg(long, value_parser = parse_format)]
+        format: voxcap_core::config::FileFormat,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn parse_format(s: &str) -> Result<voxcap_core::config::FileFormat, String> {
+    use voxcap_core::config::FileFormat::*;
+    Ok(match s {
+        "bvh" => Bvh,
+        "c3d" => C3d,
+        "trc" => Trc,
+        "jsonl" => Jsonl,
+        other => return Err(format!("\"{other}\": expected bvh, c3d, trc or jsonl")),
+    })
 }
 
 fn main() -> ExitCode {
@@ -133,6 +164,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             report,
             skip_s,
             save_profile,
+            serve,
+            wait_clients,
+            linger_s,
         } => {
             let cfg = match &config {
                 Some(p) => Config::load(p)?,
@@ -142,14 +176,43 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Some(p) => Some(voxcap::body::BodyProfile::load(p).map_err(anyhow::Error::msg)?),
                 None => None,
             };
+            let outputs = match serve {
+                None => None,
+                Some(addr) => {
+                    let http = match addr.as_str() {
+                        "config" => cfg.raw.http.listen,
+                        a => Some(a.parse().map_err(|e| anyhow::anyhow!("--serve {a}: {e}"))?),
+                    };
+                    let rig = voxcap_core::session::SessionReader::open(&session)?
+                        .rig()
+                        .clone();
+                    let hello = voxcap::output::Hello::new(&rig, &cfg.volume);
+                    let o = voxcap::output::Outputs::start(&cfg.raw.outputs, http, &hello)?;
+                    if let Some(a) = o.http {
+                        eprintln!("voxcap: viewer at http://{a}/ · poses at ws://{a}/ws");
+                    }
+                    if let Some(a) = o.websocket {
+                        eprintln!("voxcap: poses at ws://{a}/");
+                    }
+                    o.wait_for_clients(wait_clients, std::time::Duration::from_secs(60))?;
+                    Some(o)
+                }
+            };
             let opts = voxcap::replay::ReplayOptions {
                 fast,
                 poses,
                 report,
                 skip_s,
                 profile,
+                bus: outputs.as_ref().map(|o| o.bus.clone()),
+                files: cfg.raw.outputs.files.clone(),
             };
-            let r = voxcap::replay::replay(&session, &cfg, &opts)?;
+            let result = voxcap::replay::replay(&session, &cfg, &opts);
+            drop(opts);
+            if let Some(o) = outputs {
+                o.finish(std::time::Duration::from_secs_f64(linger_s.max(0.0)));
+            }
+            let r = result?;
             if let Some(path) = &save_profile {
                 let p = r.profile.as_ref().ok_or_else(|| {
                     anyhow::anyhow!(
@@ -262,6 +325,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 volume.voxel_mm,
                 rec.timing.silhouette_ms,
                 rec.timing.carve_ms
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Export { poses, format, out } => {
+            let s = voxcap::export::export(&poses, format, &out)?;
+            println!(
+                "wrote {}: {} frames at {:.3} Hz ({} gap frames: pulses without a pose)",
+                out.display(),
+                s.frames,
+                s.rate_hz,
+                s.gaps
             );
             Ok(ExitCode::SUCCESS)
         }

@@ -32,6 +32,11 @@ pub struct ReplayOptions {
     pub skip_s: f64,
     /// Use this body profile instead of measuring one from the T-pose.
     pub profile: Option<crate::body::BodyProfile>,
+    /// Publish every pose (and the hull for viewers) here.
+    pub bus: Option<std::sync::Arc<crate::output::PoseBus>>,
+    /// Pose files written as poses come (`[outputs] files`), opened when the
+    /// tracker has measured the skeleton.
+    pub files: Vec<voxcap_core::config::FileOutput>,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -117,6 +122,7 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     let mut scratch: Vec<Vec<u8>> = vec![Vec::new(); n];
     let mut present = vec![false; n];
     let mut tracker: Option<Tracker> = None;
+    let mut files: Vec<crate::export::PoseFile> = Vec::new();
     let mut report = Report {
         session: dir.display().to_string(),
         ..Default::default()
@@ -202,6 +208,14 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
             if let Some((profile, state)) = init {
                 report.init_frameset = Some(i);
                 report.profile = Some(profile.clone());
+                let header = crate::export::Header {
+                    rate_hz: rate,
+                    lengths: profile.lengths,
+                    name: dir.display().to_string(),
+                };
+                for f in &opts.files {
+                    files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
+                }
                 tracker = Some(Tracker::new(profile, state, params.clone()));
             }
         } else if let Some(t) = tracker.as_mut() {
@@ -244,6 +258,12 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                 serde_json::to_writer(&mut *w, &pose)?;
                 w.write_all(b"\n")?;
             }
+            for f in files.iter_mut() {
+                f.pose(&pose)?;
+            }
+            if let Some(bus) = &opts.bus {
+                bus.publish(pose, Some((&hull.surface_mm, volume.voxel_mm)));
+            }
         }
         let tend = Instant::now();
         dec_ms.push((t1 - t0).as_secs_f64() * 1e3);
@@ -254,6 +274,9 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     }
     if let Some(mut w) = poses_out {
         w.flush()?;
+    }
+    for f in files {
+        f.finish()?;
     }
     let secs = wall.elapsed().as_secs_f64();
     report.framesets = processed;

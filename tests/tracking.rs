@@ -37,7 +37,7 @@ fn run(rig: &str, motion: &str, frames: usize) -> Report {
         poses: Some(poses.clone()),
         report: None,
         skip_s: 1.5,
-        profile: None,
+        ..Default::default()
     };
     let report = replay(&s, &cfg, &opts).unwrap();
     // Every tracked frameset produced one JSONL line with all 18 joints.

@@ -514,10 +514,11 @@ pub enum Predictor {
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutputsConfig {
-    /// WebSocket pose stream (JSON, see `docs/protocols.md`).
+    /// A second listener for the WebSocket pose stream alone (the stream is
+    /// always at `ws://<http.listen>/ws`; schema in `docs/protocols.md`).
     #[serde(default)]
     pub websocket: Option<WebsocketOutput>,
-    /// OSC/VMC targets.
+    /// VMC receivers (OSC over UDP, one bundle per pose; see `docs/protocols.md`).
     #[serde(default)]
     pub osc: Vec<OscOutput>,
     /// Files written while running.
@@ -557,7 +558,7 @@ pub enum FileFormat {
     Trc,
 }
 
-/// `[http]`: viewer page, `/metrics`, `/health`.
+/// `[http]`: the viewer page at `/`, the pose stream at `/ws`, `/hello`, `/stats`.
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct HttpConfig {
