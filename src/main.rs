@@ -18,6 +18,19 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Run the daemon: cameras → sync → silhouettes → carving → tracking →
+    /// viewer, streams and pose files. With no --config: the embedded
+    /// simulated capture room.
+    Run {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Serve HTTP (viewer, /ws, /metrics, /health) here instead of the config's `http.listen`.
+        #[arg(long)]
+        http: Option<std::net::SocketAddr>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
     /// Validate a config file, or read every byte of a session.
     Check {
         /// The config to validate (default: the embedded one).
@@ -224,6 +237,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             }
             println!("{}", serde_json::to_string_pretty(&r)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Run {
+            config,
+            http,
+            seconds,
+        } => {
+            let cfg = match &config {
+                Some(p) => Config::load(p)?,
+                None => Config::embedded(),
+            };
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            let opts = voxcap::daemon::RunOptions { http, seconds };
+            let report = rt.block_on(voxcap::daemon::run(&cfg, &opts, shutdown_signal()))?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Record {

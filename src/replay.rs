@@ -8,7 +8,6 @@
 use crate::evaluate::{AccuracyMeter, PredictionMeter, Quantiles};
 use crate::pose::Pose;
 use crate::reconstruct::{Reconstructor, background_from_session};
-use crate::track::init::{fit_tpose, initial_state};
 use crate::track::predict::PredictorKind;
 use crate::track::{TrackParams, Tracker};
 use rayon::prelude::*;
@@ -197,15 +196,14 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         voxels.push(hull.surface_count() as f64);
         let t2 = Instant::now();
         if tracker.is_none() {
-            let init = match &opts.profile {
-                Some(p) => fit_tpose(hull, volume.voxel_mm)
-                    .ok()
-                    .map(|f| (p.clone(), initial_state(&f))),
-                None => fit_tpose(hull, volume.voxel_mm)
-                    .ok()
-                    .map(|f| (f.profile.clone(), initial_state(&f))),
-            };
-            if let Some((profile, state)) = init {
+            tracker = crate::pipeline::start_tracker(
+                hull,
+                volume.voxel_mm,
+                opts.profile.as_ref(),
+                &params,
+            );
+            if let Some(t) = &tracker {
+                let profile = t.profile().clone();
                 report.init_frameset = Some(i);
                 report.profile = Some(profile.clone());
                 let header = crate::export::Header {
@@ -216,7 +214,6 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                 for f in &opts.files {
                     files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
                 }
-                tracker = Some(Tracker::new(profile, state, params.clone()));
             }
         } else if let Some(t) = tracker.as_mut() {
             let gm = t

@@ -3,9 +3,11 @@
 //! a pty, and (with the `gige` feature) Aravis fake GigE Vision cameras on
 //! loopback — with faults injected mid-run.
 
-use std::io::{BufRead, BufReader};
+mod common;
+
+use common::{Peer, free_udp_port, repo, simcams_bin};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use voxcap_core::session::SessionReader;
 
@@ -15,81 +17,6 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
-}
-
-/// The simcams binary, built next to voxcap's.
-fn simcams_bin() -> PathBuf {
-    let voxcap = PathBuf::from(env!("CARGO_BIN_EXE_voxcap"));
-    let p = voxcap.with_file_name("simcams");
-    assert!(
-        p.exists(),
-        "{} missing: build the workspace (cargo test --workspace)",
-        p.display()
-    );
-    p
-}
-
-/// A UDP port that was free a moment ago (for the trigger wire of virtual cameras).
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A child process that is interrupted (SIGINT) and reaped when dropped.
-struct Peer(Child);
-
-impl Peer {
-    /// Spawns `cmd` and waits for a line `ready` on its stdout; returns the lines before it.
-    fn start(mut cmd: Command) -> (Peer, Vec<String>) {
-        let mut child = cmd
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            // Keeps draining after the caller stops listening, so the peer
-            // never writes into a closed pipe.
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                let _ = tx.send(line);
-            }
-        });
-        let mut lines = Vec::new();
-        let deadline = Instant::now() + Duration::from_secs(60);
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(left) {
-                Ok(l) if l == "ready" => break,
-                Ok(l) => lines.push(l),
-                Err(e) => panic!("peer never printed ready ({e}); it said {lines:?}"),
-            }
-        }
-        (Peer(child), lines)
-    }
-}
-
-impl Drop for Peer {
-    fn drop(&mut self) {
-        let pid = nix::unistd::Pid::from_raw(self.0.id() as i32);
-        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT);
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_secs(10) {
-            if let Ok(Some(_)) = self.0.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// Runs `voxcap record` to completion; returns record.json.

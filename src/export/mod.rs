@@ -81,6 +81,9 @@ pub trait FrameWriter: Send {
 /// A writer for a pose file: turns poses in pulse order into frames.
 pub struct PoseFile {
     path: PathBuf,
+    format: FileFormat,
+    /// (device, inode) of the file as created: tells a rotated path.
+    identity: (u64, u64),
     writer: Box<dyn FrameWriter>,
     last_pulse: Option<u64>,
     summary: Summary,
@@ -95,6 +98,11 @@ impl PoseFile {
             source,
         };
         let file = std::fs::File::create(path).map_err(io)?;
+        let identity = {
+            use std::os::unix::fs::MetadataExt;
+            let m = file.metadata().map_err(io)?;
+            (m.dev(), m.ino())
+        };
         let (writer, jsonl): (Box<dyn FrameWriter>, _) = match format {
             FileFormat::Jsonl => (Box::new(NoFrames), Some(std::io::BufWriter::new(file))),
             FileFormat::Bvh => (
@@ -112,6 +120,8 @@ impl PoseFile {
         };
         Ok(Self {
             path: path.to_path_buf(),
+            format,
+            identity,
             writer,
             last_pulse: None,
             summary: Summary {
@@ -120,6 +130,15 @@ impl PoseFile {
             },
             jsonl,
         })
+    }
+
+    /// Whether this writer's file is still the one at `path` in `format`
+    /// (false once the path was moved away, as log rotation does).
+    pub fn is_current(&self, path: &Path, format: FileFormat) -> bool {
+        use std::os::unix::fs::MetadataExt;
+        self.path == path
+            && self.format == format
+            && std::fs::metadata(path).is_ok_and(|m| (m.dev(), m.ino()) == self.identity)
     }
 
     fn io(&self, source: std::io::Error) -> ExportError {

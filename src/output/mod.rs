@@ -355,21 +355,83 @@ pub async fn run_vmc(bus: Arc<PoseBus>, targets: Vec<std::net::SocketAddr>) -> s
     Ok(())
 }
 
-/// The live outputs of a config, running on a tokio runtime of their own.
+/// The live outputs of a config: HTTP (viewer, `/ws`, and whatever extra
+/// routes the caller adds), the extra WebSocket listener and the VMC senders.
 pub struct Outputs {
     pub bus: Arc<PoseBus>,
     /// Where the viewer and `/ws` are served.
     pub http: Option<std::net::SocketAddr>,
     /// The extra WebSocket listener (`[outputs] websocket`), if any.
     pub websocket: Option<std::net::SocketAddr>,
-    runtime: tokio::runtime::Runtime,
+    /// A runtime of their own, when started from synchronous code.
+    runtime: Option<tokio::runtime::Runtime>,
     stop: tokio::sync::watch::Sender<bool>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
 }
 
 impl Outputs {
-    /// Starts HTTP (viewer and `/ws`) on `http`, the extra WebSocket listener
-    /// and the VMC senders of `cfg`.
+    /// Starts the outputs on the current tokio runtime; `extra` is merged
+    /// into the HTTP router (the daemon's `/metrics` and `/health`).
+    pub async fn spawn(
+        cfg: &voxcap_core::config::OutputsConfig,
+        http: Option<std::net::SocketAddr>,
+        hello: &Hello,
+        extra: axum::Router,
+    ) -> anyhow::Result<Self> {
+        let bus = PoseBus::new(hello, 64);
+        let (stop, stop_rx) = tokio::sync::watch::channel(false);
+        let stopped = move || {
+            let mut rx = stop_rx.clone();
+            async move {
+                let _ = rx.wait_for(|s| *s).await;
+            }
+        };
+        let mut tasks = Vec::new();
+        let mut listeners = Vec::new();
+        if let Some(a) = http {
+            listeners.push((a, "http.listen", server::router(bus.clone()).merge(extra)));
+        }
+        if let Some(w) = &cfg.websocket {
+            listeners.push((
+                w.listen,
+                "outputs.websocket.listen",
+                server::router(bus.clone()),
+            ));
+        }
+        let mut bound = Vec::new();
+        for (addr, what, router) in listeners {
+            let (local, task) = server::serve(addr, router, stopped())
+                .await
+                .map_err(|e| anyhow::anyhow!("{what}: cannot listen on {addr}: {e}"))?;
+            tasks.push(tokio::spawn(async move {
+                if let Ok(Err(e)) = task.await {
+                    tracing::error!(error = %e, "HTTP server failed");
+                }
+            }));
+            bound.push((what, local));
+        }
+        let find = |w: &str| bound.iter().find(|(k, _)| *k == w).map(|(_, a)| *a);
+        if !cfg.osc.is_empty() {
+            let targets: Vec<_> = cfg.osc.iter().map(|o| o.target).collect();
+            let b = bus.clone();
+            tasks.push(tokio::spawn(async move {
+                if let Err(e) = run_vmc(b, targets).await {
+                    tracing::error!(error = %e, "VMC output failed");
+                }
+            }));
+        }
+        Ok(Self {
+            bus,
+            http: find("http.listen"),
+            websocket: find("outputs.websocket.listen"),
+            runtime: None,
+            stop,
+            tasks,
+        })
+    }
+
+    /// As [`Self::spawn`], on a one-worker runtime of their own (for
+    /// synchronous callers such as `voxcap replay`).
     pub fn start(
         cfg: &voxcap_core::config::OutputsConfig,
         http: Option<std::net::SocketAddr>,
@@ -380,50 +442,9 @@ impl Outputs {
             .thread_name("voxcap-outputs")
             .enable_all()
             .build()?;
-        let bus = PoseBus::new(hello, 64);
-        let (stop, stop_rx) = tokio::sync::watch::channel(false);
-        let stopped = move || {
-            let mut rx = stop_rx.clone();
-            async move {
-                let _ = rx.wait_for(|s| *s).await;
-            }
-        };
-        let mut tasks = Vec::new();
-        let mut bind =
-            |addr: std::net::SocketAddr, what: &str| -> anyhow::Result<std::net::SocketAddr> {
-                let (local, task) = runtime
-                    .block_on(server::serve(addr, server::router(bus.clone()), stopped()))
-                    .map_err(|e| anyhow::anyhow!("{what}: cannot listen on {addr}: {e}"))?;
-                tasks.push(runtime.spawn(async move {
-                    if let Ok(Err(e)) = task.await {
-                        tracing::error!(error = %e, "HTTP server failed");
-                    }
-                }));
-                Ok(local)
-            };
-        let http = http.map(|a| bind(a, "http.listen")).transpose()?;
-        let websocket = cfg
-            .websocket
-            .as_ref()
-            .map(|w| bind(w.listen, "outputs.websocket.listen"))
-            .transpose()?;
-        if !cfg.osc.is_empty() {
-            let targets: Vec<_> = cfg.osc.iter().map(|o| o.target).collect();
-            let b = bus.clone();
-            tasks.push(runtime.spawn(async move {
-                if let Err(e) = run_vmc(b, targets).await {
-                    tracing::error!(error = %e, "VMC output failed");
-                }
-            }));
-        }
-        Ok(Self {
-            bus,
-            http,
-            websocket,
-            runtime,
-            stop,
-            tasks,
-        })
+        let mut o = runtime.block_on(Self::spawn(cfg, http, hello, axum::Router::new()))?;
+        o.runtime = Some(runtime);
+        Ok(o)
     }
 
     /// Waits until `n` WebSocket clients are connected (or `timeout`).
@@ -440,18 +461,26 @@ impl Outputs {
         Ok(())
     }
 
-    /// Closes the bus (clients get what is left, then a close), serves the
-    /// last pose for `linger` more, then stops.
-    pub fn finish(self, linger: std::time::Duration) {
+    /// Closes the bus (clients get what is left, then a close) and stops serving.
+    pub async fn stop(mut self) {
+        self.bus.close();
+        let _ = self.stop.send(true);
+        for t in std::mem::take(&mut self.tasks) {
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(2), t).await;
+        }
+    }
+
+    /// For [`Self::start`]ed outputs: closes the bus, serves the last pose
+    /// for `linger` more, then stops.
+    pub fn finish(mut self, linger: std::time::Duration) {
         self.bus.close();
         std::thread::sleep(linger);
-        let _ = self.stop.send(true);
-        let Self { runtime, tasks, .. } = self;
-        runtime.block_on(async {
-            for t in tasks {
-                let _ = tokio::time::timeout(std::time::Duration::from_secs(2), t).await;
+        match self.runtime.take() {
+            Some(rt) => {
+                rt.block_on(self.stop());
+                rt.shutdown_timeout(std::time::Duration::from_secs(1));
             }
-        });
-        runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+            None => tracing::error!("Outputs::finish on spawned outputs: use stop().await"),
+        }
     }
 }
