@@ -173,7 +173,12 @@ impl Capture {
         let trigger_task = match mode {
             TriggerMode::Triggerbox => {
                 let s = LinkSettings::from_config(&cfg.raw.trigger, rig.rate_hz)
-                    .ok_or_else(|| anyhow::anyhow!("trigger.device is required"))?;
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "{}: trigger.device is unset: name the triggerbox's serial device (only `voxcap run` starts the simulated triggerbox by itself)",
+                            cfg.source.display()
+                        )
+                    })?;
                 let c2 = counters.clone();
                 Some(rt.spawn(async move {
                     link::run(

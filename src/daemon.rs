@@ -245,6 +245,9 @@ pub async fn run(
     let notify = crate::notify::Notifier::from_env();
     let rt = tokio::runtime::Handle::current();
     let started = Instant::now();
+    let mut cfg = cfg.clone();
+    let sim_box = SimulatedTriggerbox::start_if_asked(&mut cfg)?;
+    let cfg = &cfg;
     let capture = Capture::start(cfg, &rt)?;
     let pipeline_metrics = Arc::new(PipelineMetrics::new(capture.dropped_framesets.clone()));
     let hello = Hello::new(&cfg.rig, &cfg.volume);
@@ -358,9 +361,51 @@ pub async fn run(
     };
     outputs.stop().await;
     let capture_result = capture.stop().await;
+    if let Some(b) = sim_box {
+        b.stop();
+    }
     worker_result?;
     capture_result?;
     Ok(report)
+}
+
+/// The simulated triggerbox `voxcap run` starts itself: `[simulate]
+/// triggerbox = true` with no `trigger.device`. Its pty is linked in a
+/// private temporary directory; its wire goes to the virtual cameras and the
+/// fake GigE cameras the config names.
+struct SimulatedTriggerbox {
+    device: simcams::triggerbox::SimTriggerbox,
+    dir: std::path::PathBuf,
+}
+
+impl SimulatedTriggerbox {
+    fn start_if_asked(cfg: &mut Config) -> anyhow::Result<Option<Self>> {
+        let Some(sim) = cfg.raw.simulate.as_ref().filter(|s| s.triggerbox) else {
+            return Ok(None);
+        };
+        if cfg.raw.trigger.mode != TriggerMode::Triggerbox || cfg.raw.trigger.device.is_some() {
+            return Ok(None);
+        }
+        let dir = std::env::temp_dir().join(format!("voxcap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        let link = dir.join("ttyTB");
+        let mut o = simcams::triggerbox::DeviceOptions::new(link.clone());
+        o.wire.push(sim.wire);
+        for g in &sim.fake_gige {
+            o.wire.push((g.address, 3957).into());
+        }
+        let device = simcams::triggerbox::SimTriggerbox::start(o)?;
+        tracing::info!(link = %link.display(), "simulated triggerbox started");
+        cfg.raw.trigger.device = Some(link);
+        Ok(Some(Self { device, dir }))
+    }
+
+    fn stop(self) {
+        if let Err(e) = self.device.stop() {
+            tracing::warn!(error = %e, "simulated triggerbox");
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
 
 /// `/metrics` and `/health`, answering 503 until the observed state exists.

@@ -122,6 +122,28 @@ struct CamState {
     last_arrival_us: u64,
     live: bool,
     latency_us: f64,
+    /// The first frames of a generation, held until there are
+    /// [`HOLD_FIRST`] of them to anchor on: (frame, the clock's pulse for it).
+    held: Vec<(Frame, i64)>,
+    /// Running floor of (arrival − camera timestamp), µs: a frame's transit
+    /// above it is how late the host saw it.
+    transit_floor: Option<f64>,
+}
+
+impl CamState {
+    /// How late (µs) a frame with this transit (arrival − camera timestamp)
+    /// was seen, against the camera's fastest recent frames. The floor rises
+    /// by at most [`TRANSIT_RISE_US`] a frame, so it follows a drifting camera
+    /// clock but not a burst of late frames.
+    fn lateness(&mut self, transit: f64) -> f64 {
+        let floor = match self.transit_floor {
+            Some(f) if (transit - f).abs() < TRANSIT_RESET_US => (f + TRANSIT_RISE_US).min(transit),
+            // The first frame, or a camera clock that started over.
+            _ => transit,
+        };
+        self.transit_floor = Some(floor);
+        transit - floor
+    }
 }
 
 struct Pending {
@@ -136,6 +158,15 @@ pub const RESYNC_AFTER: u32 = 3;
 /// started over (a camera reopened faster than it was declared silent): the
 /// camera settles on a new anchor.
 pub const REANCHOR_AT_ONCE: i64 = 4;
+/// Frames of a camera held at the start of each generation to anchor its
+/// counter: the host sees frames late, never early, so the frame whose clock
+/// pulse is lowest (counting back by the counter) is the one on time.
+pub const HOLD_FIRST: usize = 3;
+/// See [`CamState::lateness`]: 20 µs a frame follows a camera clock
+/// drifting up to 600 ppm from the host's at 30 Hz.
+const TRANSIT_RISE_US: f64 = 20.0;
+/// A transit jump this large is a camera clock that started over.
+const TRANSIT_RESET_US: f64 = 1e6;
 
 /// Settings of the triggered barrier.
 #[derive(Clone, Debug)]
@@ -164,6 +195,8 @@ pub struct PulseBarrier {
     logged_late: bool,
     /// Session pulse of the last frameset sent.
     last_session: i64,
+    /// The clock as of the last frame (for placing held frames from `poll`).
+    clock: Option<ClockView>,
 }
 
 impl PulseBarrier {
@@ -177,6 +210,8 @@ impl PulseBarrier {
                 last_arrival_us: 0,
                 live: true,
                 latency_us: s.latency_us.get(i).copied().unwrap_or(0.0),
+                held: Vec::new(),
+                transit_floor: None,
             })
             .collect();
         PulseBarrier {
@@ -194,6 +229,7 @@ impl PulseBarrier {
             },
             logged_late: false,
             last_session: -1,
+            clock: None,
         }
     }
 
@@ -215,6 +251,8 @@ impl PulseBarrier {
             c.settling = None;
             c.disagreement = (0, 0);
             c.last_placed = None;
+            self.stats.stale_frames += c.held.len() as u64;
+            c.held.clear();
         }
     }
 
@@ -231,11 +269,19 @@ impl PulseBarrier {
         if clock.generation != self.generation {
             self.new_generation(clock, out);
         }
+        self.clock = Some(*clock);
         let ci = f.camera as usize;
         if ci >= self.cams.len() {
             return;
         }
-        let exposure = f.arrival_us as f64 - self.cams[ci].latency_us;
+        // With camera timestamps, a frame the host saw late (a scheduling
+        // stall) is dated by when it was exposed, not when it arrived.
+        let late_us = if f.camera_timestamp_us != 0 {
+            self.cams[ci].lateness(f.arrival_us as f64 - f.camera_timestamp_us as f64)
+        } else {
+            0.0
+        };
+        let exposure = f.arrival_us as f64 - self.cams[ci].latency_us - late_us;
         if exposure < clock.started_us as f64 {
             self.stats.stale_frames += 1;
             return;
@@ -281,9 +327,34 @@ impl PulseBarrier {
                 );
             }
         }
+        if cam.anchor.is_none() {
+            // The first frames of a generation are held and placed together.
+            if cam.held.len() + 1 < HOLD_FIRST {
+                cam.held.push((f, by_clock));
+                return;
+            }
+            let held = std::mem::take(&mut cam.held);
+            let c0 = held
+                .iter()
+                .map(|(h, _)| h.frame_counter)
+                .fold(f.frame_counter, u64::min);
+            let p0 = anchor_pulse(
+                c0,
+                held.iter()
+                    .map(|(h, p)| (h.frame_counter, *p))
+                    .chain([(f.frame_counter, by_clock)]),
+            );
+            cam.anchor = Some((c0, p0));
+            for (h, _) in held {
+                let p = p0 + h.frame_counter as i64 - c0 as i64;
+                if self.place(ci, h, p, clock) {
+                    self.complete_upto(p, out);
+                }
+            }
+        }
+        let cam = &mut self.cams[ci];
         let pulse = match cam.anchor {
             None => {
-                // The first frame after the start belongs to pulse 1 unless the clock says later.
                 cam.anchor = Some((f.frame_counter, by_clock));
                 by_clock
             }
@@ -350,7 +421,15 @@ impl PulseBarrier {
                 }
             }
         };
-        cam.last_placed = Some((f.frame_counter, f.camera_timestamp_us, pulse));
+        if self.place(ci, f, pulse, clock) {
+            self.complete_upto(pulse, out);
+        }
+    }
+
+    /// Puts camera `ci`'s frame into the frameset of `pulse`; false when it
+    /// was late or a duplicate (counted).
+    fn place(&mut self, ci: usize, f: Frame, pulse: i64, clock: &ClockView) -> bool {
+        self.cams[ci].last_placed = Some((f.frame_counter, f.camera_timestamp_us, pulse));
         if pulse <= self.last_sent {
             self.stats.late_frames += 1;
             if !self.logged_late {
@@ -361,7 +440,7 @@ impl PulseBarrier {
                     "frame arrived after its frameset was sent: dropped (further late frames are counted)"
                 );
             }
-            return;
+            return false;
         }
         let n = self.cams.len();
         let t_us = clock.host_us_of(pulse as f64).max(0.0) as u64;
@@ -371,10 +450,18 @@ impl PulseBarrier {
         });
         if p.frames[ci].is_some() {
             self.stats.duplicate_frames += 1;
-            return;
+            return false;
         }
         p.frames[ci] = Some(f);
-        // Complete when every live camera has delivered.
+        true
+    }
+
+    /// Sends the frameset of `pulse` and every older one once every live
+    /// camera has delivered to it.
+    fn complete_upto(&mut self, pulse: i64, out: &mut Vec<FrameSet>) {
+        let Some(p) = self.pending.get(&pulse) else {
+            return;
+        };
         let done = self
             .cams
             .iter()
@@ -384,6 +471,37 @@ impl PulseBarrier {
             let older: Vec<i64> = self.pending.range(..=pulse).map(|(k, _)| *k).collect();
             for k in older {
                 self.emit(k, out);
+            }
+        }
+    }
+
+    /// Places held first frames on what they have (more frames never came).
+    fn release_held(&mut self, now_us: Option<u64>, out: &mut Vec<FrameSet>) {
+        let Some(clock) = self.clock else {
+            return;
+        };
+        for ci in 0..self.cams.len() {
+            let overdue = match self.cams[ci].held.first() {
+                Some((_, p)) => now_us.is_none_or(|now| {
+                    now as f64
+                        > clock.host_us_of(*p as f64)
+                            + HOLD_FIRST as f64 * clock.period_us
+                            + self.s.deadline_us
+                }),
+                None => false,
+            };
+            if !overdue {
+                continue;
+            }
+            let held = std::mem::take(&mut self.cams[ci].held);
+            let c0 = held.iter().map(|(h, _)| h.frame_counter).min().unwrap_or(0);
+            let p0 = anchor_pulse(c0, held.iter().map(|(h, p)| (h.frame_counter, *p)));
+            self.cams[ci].anchor = Some((c0, p0));
+            for (h, _) in held {
+                let p = p0 + h.frame_counter as i64 - c0 as i64;
+                if self.place(ci, h, p, &clock) {
+                    self.complete_upto(p, out);
+                }
             }
         }
     }
@@ -402,10 +520,21 @@ impl PulseBarrier {
                 );
             }
         }
+        self.release_held(Some(now_us), out);
+        // A held first frame may belong one pulse before the clock's guess:
+        // framesets from there on wait for it.
+        let hold_from = self
+            .cams
+            .iter()
+            .filter_map(|c| c.held.first().map(|(_, p)| p - 1))
+            .min()
+            .unwrap_or(i64::MAX);
         let due: Vec<i64> = self
             .pending
             .iter()
-            .take_while(|(_, p)| now_us as f64 > p.t_us as f64 + self.s.deadline_us)
+            .take_while(|(k, p)| {
+                **k < hold_from && now_us as f64 > p.t_us as f64 + self.s.deadline_us
+            })
             .map(|(k, _)| *k)
             .collect();
         for k in due {
@@ -441,6 +570,7 @@ impl PulseBarrier {
 
     /// Sends everything pending (at shutdown).
     pub fn flush(&mut self, out: &mut Vec<FrameSet>) {
+        self.release_held(None, out);
         let keys: Vec<i64> = self.pending.keys().copied().collect();
         for k in keys {
             self.emit(k, out);
@@ -451,6 +581,17 @@ impl PulseBarrier {
     pub fn pending(&self) -> usize {
         self.pending.len()
     }
+}
+
+/// The pulse of counter `c0` from frames (counter, clock pulse): the lowest
+/// the frames allow, since lateness only raises a frame's clock pulse.
+fn anchor_pulse(c0: u64, frames: impl Iterator<Item = (u64, i64)>) -> i64 {
+    frames
+        .filter(|(c, _)| *c >= c0)
+        .map(|(c, p)| p - (c - c0) as i64)
+        .min()
+        .unwrap_or(1)
+        .max(1)
 }
 
 /// Groups free-running frames by timestamp.

@@ -78,8 +78,12 @@ fn bad_configs_name_file_key_and_value() {
         &["voxcap.toml", "volume.voxl_mm", "did you mean `voxel_mm`"],
     );
     check_bad(
-        |t| t.replace("mode = \"software\"", "mode = \"hardware\""),
+        |t| t.replace("mode = \"triggerbox\"", "mode = \"hardware\""),
         &["trigger.mode", "hardware"],
+    );
+    check_bad(
+        |t| t.replace("mode = \"triggerbox\"", "mode = \"software\""),
+        &["voxcap.toml", "simulate.triggerbox", "trigger.mode"],
     );
     check_bad(
         |t| {

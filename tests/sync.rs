@@ -123,6 +123,44 @@ fn every_frame_lands_on_its_pulse() {
 }
 
 #[test]
+fn a_late_first_frame_lands_on_its_own_pulse() {
+    // Camera 1's first frame after the start arrives 0.85 periods late: the
+    // clock alone would put it on pulse 2. It is held until its second frame,
+    // whose counter says it came one pulse before.
+    let start = 10_000_000u64;
+    let mut ev: Vec<Event> = Vec::new();
+    for p in 1..=30u64 {
+        for c in 0..4u16 {
+            let late = if c == 1 && p == 1 {
+                0.85 * PERIOD
+            } else {
+                3_000.0
+            };
+            let t = start + (p as f64 * PERIOD + late) as u64 + 300 * c as u64;
+            ev.push((c, 1000 * c as u64 + p, t, p));
+        }
+    }
+    ev.sort_by_key(|e| e.2);
+    let (out, b) = run(&ev, 4, clock(1, start));
+    assert_eq!(out.len(), 30);
+    for (i, fs) in out.iter().enumerate() {
+        assert_eq!(fs.pulse, i as u64 + 1);
+        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
+        for f in fs.frames.iter().flatten() {
+            assert_eq!(f.frame_counter - 1000 * f.camera as u64, fs.pulse);
+        }
+    }
+    assert_eq!(
+        (
+            b.stats.duplicate_frames,
+            b.stats.late_frames,
+            b.stats.incomplete
+        ),
+        (0, 0, 0)
+    );
+}
+
+#[test]
 fn restarts_keep_session_pulses_increasing() {
     let pool = FramePool::new(64, 1);
     let settings = BarrierSettings {

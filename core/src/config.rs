@@ -203,6 +203,8 @@ pub struct TriggerConfig {
     #[serde(default)]
     pub mode: TriggerMode,
     /// Serial device of the triggerbox, e.g. `/dev/ttyUSB0` (mode `triggerbox`).
+    /// Unset with `[simulate] triggerbox = true`: `voxcap run` starts the
+    /// simulated triggerbox itself, on a pty of its own.
     #[serde(default)]
     pub device: Option<PathBuf>,
     /// Pulse rate, Hz. Default: the rig's rate.
@@ -622,7 +624,8 @@ pub struct SimulateConfig {
     /// Noise and texture seed.
     #[serde(default)]
     pub seed: u64,
-    /// Run a simulated triggerbox on `trigger.device`.
+    /// A simulated triggerbox: on `trigger.device` when set (started by
+    /// `simcams room`), else started by `voxcap run` in-process.
     #[serde(default)]
     pub triggerbox: bool,
     /// Fake GigE Vision cameras to start (Aravis's fake camera, in `simcams room`).
@@ -781,7 +784,8 @@ impl Config {
                 format!("= {r}: expected 0.1 to 1000 Hz"),
             ));
         }
-        if t.mode == TriggerMode::Triggerbox && t.device.is_none() {
+        let simulated_box = raw.simulate.as_ref().is_some_and(|s| s.triggerbox);
+        if t.mode == TriggerMode::Triggerbox && t.device.is_none() && !simulated_box {
             return Err(ConfigError::new(
                 path,
                 "trigger.device",
@@ -1010,11 +1014,11 @@ impl Config {
                     ));
                 }
             }
-            if sim.triggerbox && raw.trigger.device.is_none() {
+            if sim.triggerbox && raw.trigger.mode != TriggerMode::Triggerbox {
                 return Err(ConfigError::new(
                     path,
                     "simulate.triggerbox",
-                    "needs trigger.device: the path where the simulated triggerbox's pty appears",
+                    "needs trigger.mode = \"triggerbox\" (the cameras would not follow it)",
                 ));
             }
         }
