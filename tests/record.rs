@@ -350,7 +350,9 @@ fn triggerbox_link_faults_are_survived_counted_and_resynced() {
     }
     let (_room, _) = Peer::start(room);
     let out = dir.path().join("s");
-    let report = record(&cfg, &out, &["--seconds", "11"]);
+    // 13 s: the last fault ends at 8.3 s of the room's clock, which starts before
+    // the recording; reconnect backoff and S0/S1 take up to 2 s more.
+    let report = record(&cfg, &out, &["--seconds", "13"]);
     assert_eq!(report["stopped_by"], "limit", "{report:#}");
     let link = &report["link"];
     assert!(u(&link["garbage_bytes"]) > 0, "{link}");
