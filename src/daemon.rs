@@ -182,7 +182,8 @@ impl PipelineThread {
                         .filter(|(f, _)| f.is_some())
                         .map(|(_, id)| id.clone())
                         .collect();
-                    let mut pose = Pipeline::pose(fs.pulse, fs.t_us as i64, &out, cams);
+                    let mut pose =
+                        crate::pose::Pose::from_track(fs.pulse, fs.t_us as i64, &out, cams);
                     let lat = now_us().saturating_sub(fs.t_us) as f64 / 1e3;
                     pose.latency_ms = Some(lat);
                     latency = Some(lat);

@@ -4,7 +4,6 @@
 
 use crate::body::BodyProfile;
 use crate::carve::Hull;
-use crate::pose::Pose;
 use crate::reconstruct::Reconstructor;
 use crate::track::init::{fit_tpose, initial_state};
 use crate::track::{TrackOutput, TrackParams, Tracker};
@@ -89,10 +88,5 @@ impl Pipeline {
         };
         times.track_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok((step, times))
-    }
-
-    /// The pose of a tracked frameset.
-    pub fn pose(pulse: u64, t_us: i64, out: &TrackOutput, cameras: Vec<String>) -> Pose {
-        Pose::from_track(pulse, t_us, out, cameras)
     }
 }

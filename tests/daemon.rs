@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{free_udp_port, http_get, repo};
+use common::{bvh_frame_counts, free_udp_port, http_get, repo};
 use futures_util::StreamExt;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -182,18 +182,7 @@ fn run_serves_poses_metrics_and_health_and_handles_its_signals() {
     // The BVH was not moved: it stayed open through SIGHUP, one frame per
     // pulse from the first pose to the last.
     let text = std::fs::read_to_string(&bvh).unwrap();
-    let frames: u64 = text
-        .lines()
-        .find_map(|l| l.strip_prefix("Frames:"))
-        .unwrap()
-        .trim()
-        .parse()
-        .unwrap();
-    let motion = text
-        .lines()
-        .skip_while(|l| !l.starts_with("Frame Time"))
-        .skip(1)
-        .count() as u64;
+    let (frames, motion) = bvh_frame_counts(&text);
     assert_eq!(frames, motion);
     assert_eq!(frames, new.last().unwrap().pulse - old[0].pulse + 1);
 }

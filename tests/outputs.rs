@@ -3,8 +3,11 @@
 //! files are written as poses come, and a client that stops reading for 5 s
 //! delays no one and grows no memory.
 
+mod common;
+
+use common::{bvh_frame_counts, http_get, repo};
 use futures_util::StreamExt;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Read};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -29,10 +32,6 @@ fn write_config(dir: &Path, outputs: &str) -> PathBuf {
     )
     .unwrap();
     p
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
 }
 
 fn render(dir: &Path, frames: usize) -> PathBuf {
@@ -186,23 +185,9 @@ fn websocket_and_vmc_receive_every_pose_in_order_and_files_are_written_live() {
 
     // The live BVH has one frame per pulse from the first pose to the last.
     let text = std::fs::read_to_string(&bvh).unwrap();
-    let frames: u64 = text
-        .lines()
-        .find_map(|l| l.strip_prefix("Frames:"))
-        .unwrap()
-        .trim()
-        .parse()
-        .unwrap();
+    let (frames, motion) = bvh_frame_counts(&text);
     assert_eq!(frames, want.last().unwrap() - want[0] + 1);
-    assert_eq!(
-        text.lines().filter(|l| !l.is_empty()).count() as u64,
-        frames
-            + text
-                .lines()
-                .position(|l| l.starts_with("Frame Time"))
-                .unwrap() as u64
-            + 1
-    );
+    assert_eq!(motion, frames);
 }
 
 fn rss_kb(pid: u32) -> u64 {
@@ -212,14 +197,6 @@ fn rss_kb(pid: u32) -> u64 {
         .and_then(|v| v.split_whitespace().next())
         .and_then(|v| v.parse().ok())
         .unwrap()
-}
-
-fn http_get(addr: SocketAddr, path: &str) -> String {
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").unwrap();
-    let mut out = String::new();
-    s.read_to_string(&mut out).unwrap();
-    out.split("\r\n\r\n").nth(1).unwrap_or("").to_string()
 }
 
 #[test]
@@ -265,7 +242,7 @@ fn a_client_that_stops_reading_delays_no_one_and_grows_no_memory() {
         // A consumer finds out what it missed when it reads again: counted now.
         // (The server lingers 3 s after the end.)
         let stats: voxcap::output::StatsSnapshot =
-            serde_json::from_str(&http_get(addr, "/stats")).unwrap();
+            serde_json::from_str(&http_get(addr, "/stats").1).unwrap();
         (reader.await.unwrap(), (rss_1s, rss_5s, stats, rest))
     });
     assert!(child.wait().unwrap().success());

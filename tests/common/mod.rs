@@ -99,3 +99,22 @@ pub fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
         out.split("\r\n\r\n").nth(1).unwrap_or("").to_string(),
     )
 }
+
+/// A BVH file's frame counts: what its `Frames:` line says, and how many
+/// motion lines follow `Frame Time:`.
+pub fn bvh_frame_counts(text: &str) -> (u64, u64) {
+    let declared = text
+        .lines()
+        .find_map(|l| l.strip_prefix("Frames:"))
+        .expect("a Frames: line")
+        .trim()
+        .parse()
+        .expect("a frame count");
+    let motion = text
+        .lines()
+        .skip_while(|l| !l.starts_with("Frame Time"))
+        .skip(1)
+        .filter(|l| !l.is_empty())
+        .count() as u64;
+    (declared, motion)
+}
