@@ -1,9 +1,11 @@
 //! `voxcap run`: the daemon. The capture (trigger, cameras, sync barrier; see
 //! `capture.rs`) feeds a bounded frameset queue that drops the oldest when
-//! compute falls behind; one pipeline thread learns the background from the
-//! first framesets, then runs silhouettes and carving (rayon) and tracking on
-//! each frameset and publishes the pose to the bus, the pose files and the
-//! live outputs. HTTP serves the viewer, `/ws`, `/metrics` and `/health`.
+//! compute falls behind. Two pipelined stages follow, each on its own
+//! thread: reconstruction learns the background from the first framesets,
+//! then runs silhouettes and carving (rayon) on each frameset; tracking fits
+//! the body to each hull and publishes the pose to the bus, the pose files
+//! and the live outputs. Between them a handoff of one hull and a pool of
+//! [`HULLS_IN_FLIGHT`] hulls. HTTP serves the viewer, `/ws`, `/metrics` and `/health`.
 //! systemd is told READY, a STATUS line and WATCHDOG pings; SIGTERM/SIGINT
 //! finish the pose files and stop; SIGHUP reopens the pose files.
 
@@ -12,7 +14,7 @@ use crate::clock::now_us;
 use crate::export::{Header, PoseFile};
 use crate::metrics::{Observed, PipelineMetrics};
 use crate::output::{Hello, Outputs, PoseBus};
-use crate::pipeline::{Pipeline, Step};
+use crate::pipeline::{Step, Tracking};
 use crate::reconstruct::Reconstructor;
 use crate::silhouette::BackgroundModel;
 use serde::Serialize;
@@ -42,60 +44,60 @@ pub struct RunReport {
     pub stopped_by: String,
 }
 
-/// Messages to the pipeline thread.
+/// Messages to the tracking stage.
 enum Control {
     /// Finish the pose files and open these (SIGHUP).
     Files(Vec<FileOutput>),
 }
 
-struct PipelineThread {
-    cfg: Config,
-    bus: Arc<PoseBus>,
-    metrics: Arc<PipelineMetrics>,
-    stop: Arc<AtomicBool>,
-    control: crossbeam_channel::Receiver<Control>,
-    framesets: crossbeam_channel::Receiver<crate::sync::FrameSet>,
+/// Hulls in flight between the stages: one being tracked, one waiting. The
+/// reconstruction stage carves into a free one, so when tracking is behind
+/// it waits for a hull and the frameset queue drops the oldest (counted);
+/// memory stays fixed.
+const HULLS_IN_FLIGHT: usize = 2;
+
+/// A carved frameset, from the reconstruction stage to the tracking stage.
+struct Carved {
+    pulse: u64,
+    t_us: u64,
+    /// Bit c: camera c delivered a frame.
+    cameras: u64,
+    hull: crate::carve::Hull,
+    silhouette_ms: f64,
+    carve_ms: f64,
+    started: Instant,
 }
 
-impl PipelineThread {
+/// Stage 1 (its own thread, rayon inside): learns the background from the
+/// first complete framesets, then turns each frameset into a hull.
+struct ReconstructStage {
+    cfg: Config,
+    metrics: Arc<PipelineMetrics>,
+    stop: Arc<AtomicBool>,
+    framesets: crossbeam_channel::Receiver<crate::sync::FrameSet>,
+    free_hulls: crossbeam_channel::Receiver<crate::carve::Hull>,
+    carved: crossbeam_channel::Sender<Carved>,
+}
+
+impl ReconstructStage {
     fn run(self) -> anyhow::Result<()> {
         let cfg = &self.cfg;
         let rig = &cfg.rig;
         let n = rig.cameras.len();
-        let ids: Vec<String> = rig.cameras.iter().map(|c| c.id.clone()).collect();
         let want_bg = cfg.raw.silhouette.background_frames.max(1);
         let mut bg: Vec<Vec<Vec<u8>>> = vec![Vec::with_capacity(want_bg); n];
-        let mut pipeline: Option<Pipeline> = None;
-        let profile = match &cfg.raw.track.profile {
-            Some(p) => Some(crate::body::BodyProfile::load(p).map_err(anyhow::Error::msg)?),
-            None => None,
-        };
-        let params = crate::replay::track_params(cfg, cfg.volume.voxel_mm);
-        let mut file_cfg = cfg.raw.outputs.files.clone();
-        let mut files: Vec<PoseFile> = Vec::new();
+        let mut rec: Option<Reconstructor> = None;
         let mut error_logged = false;
+        let mut spare: Option<crate::carve::Hull> = None;
         while !self.stop.load(Ordering::Relaxed) {
-            if let Ok(Control::Files(next)) = self.control.try_recv() {
-                // Keep the files still at their configured paths; finish the
-                // rotated or unconfigured ones and open the rest afresh.
-                let (keep, done): (Vec<PoseFile>, Vec<PoseFile>) = files
-                    .drain(..)
-                    .partition(|f| next.iter().any(|n| f.is_current(&n.path, n.format)));
-                for f in done {
-                    if let Err(e) = f.finish() {
-                        tracing::error!(error = %e, "pose file");
-                    }
+            // A free hull first (tracking may be behind), then the oldest
+            // frameset still queued.
+            if rec.is_some() && spare.is_none() {
+                match self.free_hulls.recv_timeout(Duration::from_millis(50)) {
+                    Ok(h) => spare = Some(h),
+                    Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
+                    Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
                 }
-                let missing: Vec<FileOutput> = next
-                    .iter()
-                    .filter(|n| !keep.iter().any(|f| f.is_current(&n.path, n.format)))
-                    .cloned()
-                    .collect();
-                files = keep;
-                if let Some(t) = pipeline.as_ref().and_then(|p| p.tracker.as_ref()) {
-                    files.extend(open_files(&missing, cfg, t.profile()));
-                }
-                file_cfg = next;
             }
             let fs = match self.framesets.recv_timeout(Duration::from_millis(50)) {
                 Ok(fs) => fs,
@@ -103,7 +105,7 @@ impl PipelineThread {
                 Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
             };
             self.metrics.framesets_in.fetch_add(1, Ordering::Relaxed);
-            let Some(p) = pipeline.as_mut() else {
+            let Some(r) = rec.as_mut() else {
                 // Learn the empty room from the first complete framesets.
                 if fs.complete() {
                     for (c, f) in fs.frames.iter().enumerate() {
@@ -126,19 +128,13 @@ impl PipelineThread {
                         .map(|v| v.iter().map(|x| x.as_slice()).collect())
                         .collect();
                     let model = BackgroundModel::learn(&sizes, &refs, &cfg.raw.silhouette)?;
-                    let rec = Reconstructor::new(
+                    rec = Some(Reconstructor::new(
                         rig,
                         &cfg.volume,
                         &cfg.raw.silhouette,
                         &cfg.raw.carve,
                         model,
-                    )?;
-                    pipeline = Some(Pipeline::new(
-                        rec,
-                        cfg.volume.voxel_mm,
-                        profile.clone(),
-                        params.clone(),
-                    ));
+                    )?);
                     self.metrics.background_ready.store(true, Ordering::Relaxed);
                     bg = Vec::new();
                     tracing::info!(
@@ -148,43 +144,120 @@ impl PipelineThread {
                 }
                 continue;
             };
-            let t0 = Instant::now();
+            let started = Instant::now();
             // On the stack: the carver takes at most 64 cameras.
             let mut frames: [Option<&[u8]>; 64] = [None; 64];
-            for (slot, f) in frames.iter_mut().zip(&fs.frames) {
+            let mut cameras = 0u64;
+            for (c, (slot, f)) in frames.iter_mut().zip(&fs.frames).enumerate() {
                 *slot = f.as_ref().map(|f| &f.pixels[..]);
+                cameras |= (f.is_some() as u64) << c;
             }
-            let (step, times) = match p.step(&frames[..n.min(64)]) {
-                Ok(r) => r,
-                Err(e) => {
-                    self.metrics.process_errors.fetch_add(1, Ordering::Relaxed);
-                    if !error_logged {
-                        tracing::warn!(pulse = fs.pulse, error = %e, "frameset not processed (further errors are counted)");
-                        error_logged = true;
-                    }
-                    continue;
+            if let Err(e) = r.process(&frames[..n.min(64)]) {
+                self.metrics.process_errors.fetch_add(1, Ordering::Relaxed);
+                if !error_logged {
+                    tracing::warn!(pulse = fs.pulse, error = %e, "frameset not processed (further errors are counted)");
+                    error_logged = true;
                 }
-            };
+                continue;
+            }
             self.metrics.processed.fetch_add(1, Ordering::Relaxed);
+            // Hand the carved hull on; the reconstructor keeps the spare's
+            // buffers for the next carve.
+            let mut hull = spare.take().expect("a free hull was taken above");
+            std::mem::swap(&mut hull, &mut r.hull);
+            let msg = Carved {
+                pulse: fs.pulse,
+                t_us: fs.t_us,
+                cameras,
+                hull,
+                silhouette_ms: r.timing.silhouette_ms,
+                carve_ms: r.timing.carve_ms,
+                started,
+            };
+            drop(fs);
+            if self.carved.send(msg).is_err() {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Stage 2 (its own thread): tracks each hull and publishes the pose to the
+/// bus, the pose files and the live outputs.
+struct TrackStage {
+    cfg: Config,
+    bus: Arc<PoseBus>,
+    metrics: Arc<PipelineMetrics>,
+    control: crossbeam_channel::Receiver<Control>,
+    carved: crossbeam_channel::Receiver<Carved>,
+    free_hulls: crossbeam_channel::Sender<crate::carve::Hull>,
+}
+
+impl TrackStage {
+    fn run(self) -> anyhow::Result<()> {
+        let cfg = &self.cfg;
+        let ids: Vec<String> = cfg.rig.cameras.iter().map(|c| c.id.clone()).collect();
+        let profile = match &cfg.raw.track.profile {
+            Some(p) => Some(crate::body::BodyProfile::load(p).map_err(anyhow::Error::msg)?),
+            None => None,
+        };
+        let params = crate::replay::track_params(cfg, cfg.volume.voxel_mm);
+        let mut tracking = Tracking::new(cfg.volume.voxel_mm, profile, params);
+        let mut file_cfg = cfg.raw.outputs.files.clone();
+        let mut files: Vec<PoseFile> = Vec::new();
+        for _ in 0..HULLS_IN_FLIGHT {
+            let _ = self.free_hulls.send(crate::carve::Hull::default());
+        }
+        loop {
+            if let Ok(Control::Files(next)) = self.control.try_recv() {
+                // Keep the files still at their configured paths; finish the
+                // rotated or unconfigured ones and open the rest afresh.
+                let (keep, done): (Vec<PoseFile>, Vec<PoseFile>) = files
+                    .drain(..)
+                    .partition(|f| next.iter().any(|n| f.is_current(&n.path, n.format)));
+                for f in done {
+                    if let Err(e) = f.finish() {
+                        tracing::error!(error = %e, "pose file");
+                    }
+                }
+                let missing: Vec<FileOutput> = next
+                    .iter()
+                    .filter(|n| !keep.iter().any(|f| f.is_current(&n.path, n.format)))
+                    .cloned()
+                    .collect();
+                files = keep;
+                if let Some(t) = tracking.tracker.as_ref() {
+                    files.extend(open_files(&missing, cfg, t.profile()));
+                }
+                file_cfg = next;
+            }
+            // Runs until the reconstruction stage hangs up (so the last
+            // carved hull is still tracked and written).
+            let c = match self.carved.recv_timeout(Duration::from_millis(50)) {
+                Ok(c) => c,
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
+                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+            };
+            let (step, track_ms) = tracking.step(&c.hull);
             let mut latency = None;
             match step {
                 Step::WaitingForTPose => {}
                 Step::Started => {
-                    let t = p.tracker.as_ref().expect("just started");
-                    tracing::info!(pulse = fs.pulse, "tracker started from a T-pose");
+                    let t = tracking.tracker.as_ref().expect("just started");
+                    tracing::info!(pulse = c.pulse, "tracker started from a T-pose");
                     files = open_files(&file_cfg, cfg, t.profile());
                 }
                 Step::Tracked(out) => {
-                    let cams: Vec<String> = fs
-                        .frames
+                    let cams: Vec<String> = ids
                         .iter()
-                        .zip(&ids)
-                        .filter(|(f, _)| f.is_some())
+                        .enumerate()
+                        .filter(|(i, _)| c.cameras >> i & 1 == 1)
                         .map(|(_, id)| id.clone())
                         .collect();
                     let mut pose =
-                        crate::pose::Pose::from_track(fs.pulse, fs.t_us as i64, &out, cams);
-                    let lat = now_us().saturating_sub(fs.t_us) as f64 / 1e3;
+                        crate::pose::Pose::from_track(c.pulse, c.t_us as i64, &out, cams);
+                    let lat = now_us().saturating_sub(c.t_us) as f64 / 1e3;
                     pose.latency_ms = Some(lat);
                     latency = Some(lat);
                     self.metrics
@@ -197,16 +270,16 @@ impl PipelineThread {
                             false
                         }
                     });
-                    let surface = &p.rec.hull.surface_mm;
-                    self.bus.publish(pose, Some((surface, cfg.volume.voxel_mm)));
+                    self.bus
+                        .publish(pose, Some((&c.hull.surface_mm, cfg.volume.voxel_mm)));
                     self.metrics.poses_out.fetch_add(1, Ordering::Relaxed);
                 }
             }
-            let total = t0.elapsed().as_secs_f64() * 1e3;
-            self.metrics.record(
-                [times.silhouette_ms, times.carve_ms, times.track_ms, total],
-                latency,
-            );
+            let total = c.started.elapsed().as_secs_f64() * 1e3;
+            self.metrics
+                .record([c.silhouette_ms, c.carve_ms, track_ms, total], latency);
+            // Back to the pool (the reconstruction stage may have stopped).
+            let _ = self.free_hulls.try_send(c.hull);
         }
         for f in files {
             f.finish()?;
@@ -283,17 +356,32 @@ pub async fn run(
 
     let stop = Arc::new(AtomicBool::new(false));
     let (control_tx, control_rx) = crossbeam_channel::bounded(4);
-    let thread = PipelineThread {
+    let (free_tx, free_rx) = crossbeam_channel::bounded(HULLS_IN_FLIGHT);
+    let (carved_tx, carved_rx) = crossbeam_channel::bounded(1);
+    let reconstruct = ReconstructStage {
+        cfg: cfg.clone(),
+        metrics: pipeline_metrics.clone(),
+        stop: stop.clone(),
+        framesets: capture.framesets.clone(),
+        free_hulls: free_rx,
+        carved: carved_tx,
+    };
+    let track = TrackStage {
         cfg: cfg.clone(),
         bus: outputs.bus.clone(),
         metrics: pipeline_metrics.clone(),
-        stop: stop.clone(),
         control: control_rx,
-        framesets: capture.framesets.clone(),
+        carved: carved_rx,
+        free_hulls: free_tx,
     };
-    let worker = std::thread::Builder::new()
-        .name("voxcap-pipeline".into())
-        .spawn(move || thread.run())?;
+    let workers = [
+        std::thread::Builder::new()
+            .name("voxcap-reconstruct".into())
+            .spawn(move || reconstruct.run())?,
+        std::thread::Builder::new()
+            .name("voxcap-track".into())
+            .spawn(move || track.run())?,
+    ];
 
     notify.send("READY=1\nSTATUS=learning the background");
     let mut hup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup())?;
@@ -317,7 +405,7 @@ pub async fn run(
                 }
             }
             _ = ticker.tick() => {
-                if worker.is_finished() {
+                if workers.iter().any(|w| w.is_finished()) {
                     break "pipeline-error".to_string();
                 }
                 if capture.trigger_failed() {
@@ -348,9 +436,18 @@ pub async fn run(
     // Health as it was while running (before the pipeline stops).
     let health = observed.health();
     stop.store(true, Ordering::Relaxed);
-    let worker_result = tokio::task::spawn_blocking(move || worker.join())
-        .await?
-        .map_err(|_| anyhow::anyhow!("pipeline thread panicked"))?;
+    // The reconstruction stage stops; the tracking stage drains what it
+    // carved, finishes the files and stops.
+    let worker_result = tokio::task::spawn_blocking(move || {
+        workers
+            .into_iter()
+            .map(|w| {
+                w.join()
+                    .map_err(|_| anyhow::anyhow!("pipeline thread panicked"))?
+            })
+            .collect::<anyhow::Result<Vec<()>>>()
+    })
+    .await?;
     let report = RunReport {
         seconds: started.elapsed().as_secs_f64(),
         framesets_in: pipeline_metrics.framesets_in.load(Ordering::Relaxed),

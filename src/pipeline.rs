@@ -1,10 +1,9 @@
-//! The compute half shared by `voxcap run` and `voxcap replay`: a frameset's
-//! frames → silhouettes and hull ([`Reconstructor`]) → the tracker (started
-//! from the first hull that fits a T-pose) → a [`Pose`].
+//! Tracker start-up shared by `voxcap run` and `voxcap replay`: the first
+//! hull that fits a T-pose starts the tracker (its body profile measured
+//! from that fit unless one is given); [`Tracking`] then tracks every hull.
 
 use crate::body::BodyProfile;
 use crate::carve::Hull;
-use crate::reconstruct::Reconstructor;
 use crate::track::init::{fit_tpose, initial_state};
 use crate::track::{TrackOutput, TrackParams, Tracker};
 
@@ -21,14 +20,6 @@ pub fn start_tracker(
     Some(Tracker::new(profile, initial_state(&fit), params.clone()))
 }
 
-/// Per-stage times of one frameset, ms.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct StageTimes {
-    pub silhouette_ms: f64,
-    pub carve_ms: f64,
-    pub track_ms: f64,
-}
-
 /// What one frameset gave.
 pub enum Step {
     /// No tracker yet and the hull is not a T-pose.
@@ -38,24 +29,18 @@ pub enum Step {
     Tracked(Box<TrackOutput>),
 }
 
-/// Reconstruction and tracking for a live run.
-pub struct Pipeline {
-    pub rec: Reconstructor,
+/// The tracking half of a live run: starts a tracker on the first hull
+/// that shows a T-pose, then tracks every hull.
+pub struct Tracking {
     pub tracker: Option<Tracker>,
     voxel_mm: f64,
     profile: Option<BodyProfile>,
     params: TrackParams,
 }
 
-impl Pipeline {
-    pub fn new(
-        rec: Reconstructor,
-        voxel_mm: f64,
-        profile: Option<BodyProfile>,
-        params: TrackParams,
-    ) -> Self {
+impl Tracking {
+    pub fn new(voxel_mm: f64, profile: Option<BodyProfile>, params: TrackParams) -> Self {
         Self {
-            rec,
             tracker: None,
             voxel_mm,
             profile,
@@ -63,18 +48,8 @@ impl Pipeline {
         }
     }
 
-    /// Runs one frameset (`frames[c]`: camera c's pixels, `None` when missing).
-    pub fn step(
-        &mut self,
-        frames: &[Option<&[u8]>],
-    ) -> Result<(Step, StageTimes), crate::reconstruct::ReconstructError> {
-        self.rec.process(frames)?;
-        let mut times = StageTimes {
-            silhouette_ms: self.rec.timing.silhouette_ms,
-            carve_ms: self.rec.timing.carve_ms,
-            track_ms: 0.0,
-        };
-        let hull = &self.rec.hull;
+    /// Tracks one hull; also returns the time it took, ms.
+    pub fn step(&mut self, hull: &Hull) -> (Step, f64) {
         let t0 = std::time::Instant::now();
         let step = match self.tracker.as_mut() {
             None => match start_tracker(hull, self.voxel_mm, self.profile.as_ref(), &self.params) {
@@ -86,7 +61,6 @@ impl Pipeline {
             },
             Some(t) => Step::Tracked(Box::new(t.track(hull))),
         };
-        times.track_ms = t0.elapsed().as_secs_f64() * 1e3;
-        Ok((step, times))
+        (step, t0.elapsed().as_secs_f64() * 1e3)
     }
 }

@@ -57,57 +57,88 @@ impl LocalPoints {
         stride: usize,
         exclude: impl Fn(Vec3) -> bool,
     ) {
-        self.gather_weighted(hull, anchor, radius, stride, &[], 1.0, exclude)
+        let r = Vec3::splat(radius);
+        let bbox = (anchor - r, anchor + r);
+        self.gather_weighted(hull, anchor, radius, bbox, stride, &[], 1.0, exclude)
     }
 
-    /// As [`Self::gather_every`], weighting points flagged in `claims`
-    /// (indexed like the hull's surface list) by `claimed_weight`.
+    /// As [`Self::gather_every`] over the blocks that meet the box `bbox`
+    /// only (a caller's tighter bound of the region), weighting points
+    /// flagged in `claims` (indexed like the hull's surface list) by
+    /// `claimed_weight`.
     #[allow(clippy::too_many_arguments)]
     pub fn gather_weighted(
         &mut self,
         hull: &Hull,
         anchor: Vec3,
         radius: f32,
+        bbox: (Vec3, Vec3),
         stride: usize,
         claims: &[u8],
         claimed_weight: f32,
         exclude: impl Fn(Vec3) -> bool,
     ) {
         let stride = stride.max(1);
-        let mut k = 0usize;
-        self.anchor = anchor;
-        self.x.clear();
-        self.y.clear();
-        self.z.clear();
-        self.d2.clear();
-        self.w.clear();
-        self.idx.clear();
+        let mut left = stride;
         let r2 = radius * radius;
-        let lo = anchor - Vec3::splat(radius);
-        let hi = anchor + Vec3::splat(radius);
+        let lo = (anchor - Vec3::splat(radius)).max(bbox.0);
+        let hi = (anchor + Vec3::splat(radius)).min(bbox.1);
+        self.clear_for(anchor);
         hull.for_blocks_in(lo, hi, |first, pts| {
             for (i, p) in pts.iter().enumerate() {
                 let q = *p - anchor;
                 let d2 = q.length_squared();
-                if d2 <= r2 && !exclude(*p) {
-                    k += 1;
-                    if !k.is_multiple_of(stride) {
-                        continue;
-                    }
-                    let gi = first + i;
-                    self.x.push(q.x);
-                    self.y.push(q.y);
-                    self.z.push(q.z);
-                    self.d2.push(d2);
-                    self.w.push(if claims.get(gi).copied().unwrap_or(0) != 0 {
-                        claimed_weight
-                    } else {
-                        1.0
-                    });
-                    self.idx.push(gi as u32);
+                if d2 > r2 || exclude(*p) {
+                    continue;
                 }
+                // Every `stride`-th accepted point, counted down (no division).
+                left -= 1;
+                if left > 0 {
+                    continue;
+                }
+                left = stride;
+                let gi = first + i;
+                self.x.push(q.x);
+                self.y.push(q.y);
+                self.z.push(q.z);
+                self.d2.push(d2);
+                self.w.push(if claims.get(gi).copied().unwrap_or(0) != 0 {
+                    claimed_weight
+                } else {
+                    1.0
+                });
+                self.idx.push(gi as u32);
             }
         });
+    }
+
+    /// Makes every array at least `n` long (the compaction's scratch room).
+    fn grow_to(&mut self, n: usize) {
+        if self.x.len() < n {
+            for v in [
+                &mut self.x,
+                &mut self.y,
+                &mut self.z,
+                &mut self.d2,
+                &mut self.w,
+            ] {
+                v.resize(n, 0.0);
+            }
+            self.idx.resize(n, 0);
+        }
+    }
+
+    fn truncate(&mut self, n: usize) {
+        for v in [
+            &mut self.x,
+            &mut self.y,
+            &mut self.z,
+            &mut self.d2,
+            &mut self.w,
+        ] {
+            v.truncate(n);
+        }
+        self.idx.truncate(n);
     }
 
     /// Flags in `claims` the points within `r` of the cylinder from `start`
@@ -201,6 +232,10 @@ static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
         && std::arch::is_x86_feature_detected!("fma")
 });
 
+/// The shell score with AVX2 intrinsics: eight points per step, the same
+/// operations in the same order as [`shell_score_kernel`] (no fused
+/// multiply-add), each lane accumulating the same points, so the two agree
+/// to the bit. The tail (fewer than eight points) runs the portable lanes.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
@@ -214,11 +249,157 @@ fn shell_score_avx2(
     core_weight: f32,
     tol: f32,
 ) -> (f32, u32) {
-    shell_score_kernel(p, start, dir, len, r, w, core_weight, tol)
+    use std::arch::x86_64::*;
+    let k = ShellConsts::new(start, dir, len, r, w, tol);
+    let n =
+        p.x.len()
+            .min(p.y.len())
+            .min(p.z.len())
+            .min(p.d2.len())
+            .min(p.w.len());
+    let full = n / 8 * 8;
+    let mut score = [0f32; 8];
+    let mut count = [0u32; 8];
+    {
+        let set = _mm256_set1_ps;
+        let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
+        let (sx, sy, sz) = (set(start.x), set(start.y), set(start.z));
+        let (sd, s2, two) = (set(k.sd), set(k.s2), set(2.0));
+        let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(len), set(r));
+        let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
+        let cw = set(core_weight);
+        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+        let mut acc = zero;
+        let mut cnt = _mm256_setzero_si256();
+        let mut i = 0;
+        while i < full {
+            // SAFETY: i + 8 <= full <= the length of every array read.
+            let (x, y, z, d2, wt) = unsafe {
+                (
+                    _mm256_loadu_ps(p.x.as_ptr().add(i)),
+                    _mm256_loadu_ps(p.y.as_ptr().add(i)),
+                    _mm256_loadu_ps(p.z.as_ptr().add(i)),
+                    _mm256_loadu_ps(p.d2.as_ptr().add(i)),
+                    _mm256_loadu_ps(p.w.as_ptr().add(i)),
+                )
+            };
+            let pd = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(x, dx), _mm256_mul_ps(y, dy)),
+                _mm256_mul_ps(z, dz),
+            );
+            let ps = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(x, sx), _mm256_mul_ps(y, sy)),
+                _mm256_mul_ps(z, sz),
+            );
+            let t = _mm256_sub_ps(pd, sd);
+            let q2 = _mm256_add_ps(_mm256_sub_ps(d2, _mm256_mul_ps(two, ps)), s2);
+            let perp2 = _mm256_max_ps(_mm256_sub_ps(q2, _mm256_mul_ps(t, t)), zero);
+            let along = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(t, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(t, lenv),
+            );
+            let perp = _mm256_sqrt_ps(perp2);
+            let off = _mm256_and_ps(_mm256_sub_ps(perp, rv), abs_mask);
+            let near = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(off, inv_w)), zero);
+            let in_shell = _mm256_and_ps(
+                along,
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, outer2),
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(perp2, inner2),
+                ),
+            );
+            let deep = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LT_OQ>(perp2, inner2));
+            let term = _mm256_sub_ps(_mm256_and_ps(in_shell, near), _mm256_and_ps(deep, cw));
+            acc = _mm256_add_ps(acc, _mm256_mul_ps(wt, term));
+            let counted = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, eq8));
+            // A true lane is all ones (−1): subtracting it counts one.
+            cnt = _mm256_sub_epi32(cnt, _mm256_castps_si256(counted));
+            i += 8;
+        }
+        // SAFETY: both arrays hold eight lanes, the width of the stores.
+        unsafe {
+            _mm256_storeu_ps(score.as_mut_ptr(), acc);
+            _mm256_storeu_si256(count.as_mut_ptr().cast(), cnt);
+        }
+    }
+    for (lane, i) in (full..n).enumerate() {
+        let (sc, c) = k.point(
+            p.x[i],
+            p.y[i],
+            p.z[i],
+            p.d2[i],
+            p.w[i],
+            dir,
+            start,
+            core_weight,
+        );
+        score[lane] += sc;
+        count[lane] += c;
+    }
+    (score.iter().sum(), count.iter().sum())
 }
 
-/// The shell score over fixed 8-lane chunks (vectorised by the compiler;
-/// no float contraction or reordering, so every instruction set agrees).
+/// The per-call constants of the shell score.
+struct ShellConsts {
+    len: f32,
+    r: f32,
+    s2: f32,
+    sd: f32,
+    inv_w: f32,
+    inner2: f32,
+    outer2: f32,
+    eq8: f32,
+}
+
+impl ShellConsts {
+    #[inline(always)]
+    fn new(start: Vec3, dir: Vec3, len: f32, r: f32, w: f32, tol: f32) -> Self {
+        let inner = (r - w).max(0.0);
+        let outer = r + w;
+        Self {
+            len,
+            r,
+            s2: start.length_squared(),
+            sd: start.dot(dir),
+            inv_w: 1.0 / w,
+            inner2: inner * inner,
+            outer2: outer * outer,
+            eq8: (r + tol) * (r + tol),
+        }
+    }
+
+    /// One point's score term and eq 8 count.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn point(
+        &self,
+        x: f32,
+        y: f32,
+        z: f32,
+        d2: f32,
+        w: f32,
+        dir: Vec3,
+        start: Vec3,
+        core_weight: f32,
+    ) -> (f32, u32) {
+        let pd = x * dir.x + y * dir.y + z * dir.z;
+        let ps = x * start.x + y * start.y + z * start.z;
+        let t = pd - self.sd;
+        let perp2 = (d2 - 2.0 * ps + self.s2 - t * t).max(0.0);
+        let along = (t >= 0.0) & (t <= self.len);
+        let perp = perp2.sqrt();
+        let near = (1.0 - (perp - self.r).abs() * self.inv_w).max(0.0);
+        let in_shell = (along & (perp2 <= self.outer2) & (perp2 >= self.inner2)) as u32 as f32;
+        let deep = (along & (perp2 < self.inner2)) as u32 as f32;
+        (
+            w * (in_shell * near - deep * core_weight),
+            (along & (perp2 <= self.eq8)) as u32,
+        )
+    }
+}
+
+/// The shell score over eight lanes, lane `i % 8` summing point `i` (the
+/// order [`shell_score_avx2`] keeps).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn shell_score_kernel(
@@ -231,66 +412,25 @@ fn shell_score_kernel(
     core_weight: f32,
     tol: f32,
 ) -> (f32, u32) {
-    {
-        let s2 = start.length_squared();
-        let sd = start.dot(dir);
-        let inv_w = 1.0 / w;
-        let inner = (r - w).max(0.0);
-        let inner2 = inner * inner;
-        let outer = r + w;
-        let outer2 = outer * outer;
-        let eq8 = (r + tol) * (r + tol);
-        // Eight independent partial sums: a fixed order the compiler can vectorise.
-        let mut score = [0f32; 8];
-        let mut count = [0u32; 8];
-        let n = this.x.len();
-        let full = n / 8 * 8;
-        let pad = |v: &[f32], i: usize| -> [f32; 8] {
-            let mut out = [0f32; 8];
-            let m = (v.len() - i).min(8);
-            out[..m].copy_from_slice(&v[i..i + m]);
-            out
-        };
-        let mut i = 0;
-        while i < n {
-            let (xs, ys, zs, ds, ws, valid) = if i < full {
-                let c = |v: &[f32]| -> [f32; 8] { v[i..i + 8].try_into().expect("8 lanes") };
-                (
-                    c(&this.x),
-                    c(&this.y),
-                    c(&this.z),
-                    c(&this.d2),
-                    c(&this.w),
-                    8,
-                )
-            } else {
-                (
-                    pad(&this.x, i),
-                    pad(&this.y, i),
-                    pad(&this.z, i),
-                    pad(&this.d2, i),
-                    pad(&this.w, i),
-                    n - i,
-                )
-            };
-            for k in 0..8 {
-                let (x, y, z) = (xs[k], ys[k], zs[k]);
-                let pd = x * dir.x + y * dir.y + z * dir.z;
-                let ps = x * start.x + y * start.y + z * start.z;
-                let t = pd - sd;
-                let perp2 = (ds[k] - 2.0 * ps + s2 - t * t).max(0.0);
-                let along = (t >= 0.0) & (t <= len) & (k < valid);
-                let perp = perp2.sqrt();
-                let near = (1.0 - (perp - r).abs() * inv_w).max(0.0);
-                let in_shell = (along & (perp2 <= outer2) & (perp2 >= inner2)) as u32 as f32;
-                let deep = (along & (perp2 < inner2)) as u32 as f32;
-                score[k] += ws[k] * (in_shell * near - deep * core_weight);
-                count[k] += (along & (perp2 <= eq8)) as u32;
-            }
-            i += 8;
-        }
-        (score.iter().sum(), count.iter().sum())
+    let k = ShellConsts::new(start, dir, len, r, w, tol);
+    let mut score = [0f32; 8];
+    let mut count = [0u32; 8];
+    let n = this.x.len();
+    for i in 0..n {
+        let (sc, c) = k.point(
+            this.x[i],
+            this.y[i],
+            this.z[i],
+            this.d2[i],
+            this.w[i],
+            dir,
+            start,
+            core_weight,
+        );
+        score[i % 8] += sc;
+        count[i % 8] += c;
     }
+    (score.iter().sum(), count.iter().sum())
 }
 
 impl LocalPoints {
@@ -310,22 +450,55 @@ impl LocalPoints {
 
     /// Every `k`-th point into `out` (a subsample for coarse searches).
     pub fn subsample_into(&self, k: usize, out: &mut LocalPoints) {
-        let k = k.max(1);
-        out.anchor = self.anchor;
-        out.x.clear();
-        out.y.clear();
-        out.z.clear();
-        out.d2.clear();
-        out.w.clear();
-        out.idx.clear();
-        for i in (0..self.x.len()).step_by(k) {
-            out.x.push(self.x[i]);
-            out.y.push(self.y[i]);
-            out.z.push(self.z[i]);
-            out.d2.push(self.d2[i]);
-            out.w.push(self.w[i]);
-            out.idx.push(self.idx[i]);
+        out.clear_for(self.anchor);
+        for i in (0..self.x.len()).step_by(k.max(1)) {
+            out.push_from(self, i);
         }
+    }
+
+    /// Into `out`, the points within `lim` of the segment from `a` to `b`
+    /// (both relative to the anchor). Every score whose cylinder lies within
+    /// that capsule is the same on `out` as on `self`, over fewer points.
+    pub fn select_near_segment(&self, a: Vec3, b: Vec3, lim: f32, out: &mut LocalPoints) {
+        out.clear_for(self.anchor);
+        let seg = b - a;
+        let inv_len2 = 1.0 / seg.length_squared().max(1e-9);
+        let lim2 = lim * lim;
+        let n = self.x.len();
+        out.grow_to(n);
+        let mut m = 0usize;
+        for i in 0..n {
+            let q = Vec3::new(self.x[i], self.y[i], self.z[i]) - a;
+            let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
+            out.x[m] = self.x[i];
+            out.y[m] = self.y[i];
+            out.z[m] = self.z[i];
+            out.d2[m] = self.d2[i];
+            out.w[m] = self.w[i];
+            out.idx[m] = self.idx[i];
+            m += ((q - seg * t).length_squared() <= lim2) as usize;
+        }
+        out.truncate(m);
+    }
+
+    fn clear_for(&mut self, anchor: Vec3) {
+        self.anchor = anchor;
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.d2.clear();
+        self.w.clear();
+        self.idx.clear();
+    }
+
+    #[inline]
+    fn push_from(&mut self, src: &LocalPoints, i: usize) {
+        self.x.push(src.x[i]);
+        self.y.push(src.y[i]);
+        self.z.push(src.z[i]);
+        self.d2.push(src.d2[i]);
+        self.w.push(src.w[i]);
+        self.idx.push(src.idx[i]);
     }
 
     /// The points, for tests and initialisation (absolute coordinates).
@@ -349,6 +522,87 @@ mod tests {
             l.idx.push(i as u32);
         }
         l
+    }
+
+    fn cloud(seed: u64, n: usize) -> (Vec<Vec3>, LocalPoints) {
+        let mut rng = voxcap_core::rng::Rng::new(seed);
+        let v: Vec<Vec3> = (0..n)
+            .map(|_| {
+                Vec3::new(
+                    rng.range(-300.0, 300.0) as f32,
+                    rng.range(-300.0, 300.0) as f32,
+                    rng.range(-300.0, 300.0) as f32,
+                )
+            })
+            .collect();
+        let l = pts(&v);
+        (v, l)
+    }
+
+    #[test]
+    fn avx2_shell_score_matches_the_portable_kernel_to_the_bit() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            let mut rng = voxcap_core::rng::Rng::new(9);
+            for n in [0, 1, 7, 8, 9, 63, 1001] {
+                let (_, mut l) = cloud(n as u64 + 1, n);
+                for w in l.w.iter_mut() {
+                    *w = if rng.range(0.0, 1.0) < 0.3 { 0.25 } else { 1.0 };
+                }
+                for _ in 0..40 {
+                    let s = Vec3::new(
+                        rng.range(-50.0, 50.0) as f32,
+                        rng.range(-50.0, 50.0) as f32,
+                        rng.range(-50.0, 50.0) as f32,
+                    );
+                    let d = Vec3::new(
+                        rng.normal() as f32,
+                        rng.normal() as f32,
+                        rng.normal() as f32,
+                    )
+                    .normalize();
+                    let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
+                    let w = r * 0.35;
+                    let portable = shell_score_kernel(&l, s, d, len, r, w, 2.0, 5.0);
+                    // SAFETY: AVX2 and FMA were detected just above.
+                    let simd = unsafe { shell_score_avx2(&l, s, d, len, r, w, 2.0, 5.0) };
+                    assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "n {n}");
+                    assert_eq!(portable.1, simd.1, "n {n}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_score_inside_the_selected_capsule_is_unchanged() {
+        let (_, l) = cloud(5, 4000);
+        let mut near = LocalPoints::default();
+        let mut rng = voxcap_core::rng::Rng::new(6);
+        for _ in 0..30 {
+            let s = Vec3::new(
+                rng.range(-50.0, 50.0) as f32,
+                0.0,
+                rng.range(-50.0, 50.0) as f32,
+            );
+            let d = Vec3::new(
+                rng.normal() as f32,
+                rng.normal() as f32,
+                rng.normal() as f32,
+            )
+            .normalize();
+            let (len, r, w) = (200.0, 60.0, 21.0);
+            // The capsule reaches r + w (all a score can see) around the axis.
+            l.select_near_segment(s, s + d * len, r + w + 1.0, &mut near);
+            assert!(near.len() < l.len());
+            let all = l.shell_score(s, d, len, r, w, 2.0, 5.0);
+            let some = near.shell_score(s, d, len, r, w, 2.0, 5.0);
+            assert_eq!(all.1, some.1);
+            assert!(
+                (all.0 - some.0).abs() <= 1e-3 * all.0.abs().max(1.0),
+                "{all:?} {some:?}"
+            );
+        }
     }
 
     #[test]

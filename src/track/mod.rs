@@ -131,6 +131,8 @@ pub struct Tracker {
     probe: LocalPoints,
     /// Every 4th point of `probe`, for the coarse stage of searches.
     probe_sub: LocalPoints,
+    /// The points of `probe` a fine search step can reach.
+    focus: std::cell::RefCell<LocalPoints>,
     root_probes: Vec<LocalPoints>,
     /// Per hull surface voxel: explained by a limb already fitted this pass.
     claims: Vec<u8>,
@@ -188,6 +190,7 @@ impl Tracker {
             series,
             probe: LocalPoints::default(),
             probe_sub: LocalPoints::default(),
+            focus: Default::default(),
             limb_history: Default::default(),
             recoveries: 0,
             chain_recoveries: 0,
@@ -381,33 +384,46 @@ fn gather_segment_weighted(
         let seg = b - a;
         let len2 = seg.length_squared().max(1e-9);
         let lim = radius + reach;
-        let lim2 = lim * lim;
+        let lim2 = (lim * lim) as f32;
+        let inv_len2 = (1.0 / len2) as f32;
         let (a32, seg32) = (a.as_vec3(), seg.as_vec3());
         let torso32 = torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32));
+        // The capsule's box: far smaller than its bounding ball's for a tilted limb.
+        let l = DVec3::splat(lim);
+        let bbox = ((a.min(b) - l).as_vec3(), (a.max(b) + l).as_vec3());
         probe.gather_weighted(
             hull,
             centre.as_vec3(),
             (half + lim) as f32,
+            bbox,
             stride,
             claims,
             claimed_weight,
             |p: Vec3| {
                 let q = p - a32;
-                let t = (q.dot(seg32) / len2 as f32).clamp(0.0, 1.0);
-                let off = q - seg32 * t;
-                if off.length_squared() as f64 > lim2 {
-                    return true;
-                }
-                if let Some((s, d, r2)) = torso32 {
+                let t = (q.dot(seg32) * inv_len2).clamp(0.0, 1.0);
+                let far = (q - seg32 * t).length_squared() > lim2;
+                let in_torso = torso32.is_some_and(|(s, d, r2)| {
                     let w = p - s;
                     let tt = w.dot(d);
-                    if tt > 0.0 && (w - d * tt).length_squared() < r2 {
-                        return true;
-                    }
-                }
-                false
+                    (tt > 0.0) & ((w - d * tt).length_squared() < r2)
+                });
+                far | in_torso
             },
         );
+    }
+}
+
+/// The distance from a cylinder's axis (radius `r`, with the tolerance)
+/// beyond which a voxel adds nothing to [`score_on`], mm.
+fn contributing_radius(params: &TrackParams, r: f64) -> f64 {
+    match params.fitness {
+        Fitness::Count => r,
+        Fitness::Shell => {
+            let radius = r - params.tolerance_mm;
+            let w = (radius * params.shell_fraction).max(2.0 * params.tolerance_mm);
+            r.max(radius + w)
+        }
     }
 }
 
@@ -514,14 +530,49 @@ impl Tracker {
             .0
             .abs()
             .max(1.0);
-        let eval = |a: f64, b: f64| eval_on(&self.probe, reference, a, b);
-        let mut best = (coarse.0, coarse.1, eval(coarse.0, coarse.1));
+        // Each round scores the best direction's four neighbours one step
+        // away on the probe's points near them only (`focus`): the voxels
+        // within reach of any direction within `bound` (a chord) of the focus
+        // centre. A candidate outside it is scored on the whole probe, so the
+        // narrowing never changes a score.
+        let mut focus = self.focus.borrow_mut();
+        let outer = contributing_radius(&self.params, r) + 1.0;
+        let arm = len.max(ext);
+        let mut centre: Option<(DVec3, f64)> = None;
+        let refocus = |focus: &mut LocalPoints, d: DVec3, bound: f64| {
+            let s = (start - d * ext).as_vec3() - self.probe.anchor;
+            let e = (start + d * len).as_vec3() - self.probe.anchor;
+            self.probe
+                .select_near_segment(s, e, (outer + arm * bound) as f32, focus);
+            Some((d, bound))
+        };
+        let covered = |centre: Option<(DVec3, f64)>, d: DVec3, margin: f64| {
+            centre.is_some_and(|(c, bound)| (d - c).length() + margin <= bound)
+        };
+        let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, a: f64, b: f64| {
+            let d = tilt(pred, e1, e2, a, b);
+            let probe = if covered(centre, d, 0.0) {
+                focus
+            } else {
+                &self.probe
+            };
+            eval_on(probe, reference, a, b)
+        };
+        let mut best = (coarse.0, coarse.1, eval(&focus, centre, coarse.0, coarse.1));
         let mut step = step0 / 2.0;
         while step >= min_step {
+            // Every neighbour lies within `step` (an angle, so a longer chord
+            // than any) of the best direction.
+            let d = best.2.2;
+            if !covered(centre, d, 1.1 * step)
+                || centre.is_some_and(|(_, bound)| bound > 6.0 * step)
+            {
+                centre = refocus(&mut focus, d, 3.0 * step);
+            }
             let mut moved = false;
             for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
                 let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
-                let e = eval(a, b);
+                let e = eval(&focus, centre, a, b);
                 if e.0 > best.2.0 {
                     best = (a, b, e);
                     moved = true;
@@ -1241,8 +1292,9 @@ impl Tracker {
         // median) is looked for all around its joint: a fast reversal can
         // leave the prediction's window.
         let typical = median(&self.limb_history[cyl.index()]);
-        if self.limb_history[cyl.index()].len() >= 5 && sc < self.params.recover_fraction * typical
-        {
+        let recovered = self.limb_history[cyl.index()].len() >= 5
+            && sc < self.params.recover_fraction * typical;
+        if recovered {
             self.recoveries += 1;
             self.gather(hull, start, start, r, len + ext + 10.0, exclude);
             let mut best = (f64::MIN, d);
@@ -1265,12 +1317,16 @@ impl Tracker {
             // gives: a limb hidden in the torso coasts on its prediction.
             if sc2 > sc && sc2 >= self.params.recover_fraction * typical {
                 self.push_limb(cyl, sc2);
-                self.claim(hull, start, d2, len, r, cyl, exclude);
+                // The all-round probe holds every voxel the limb can claim.
+                self.claim(hull, start, d2, len, r, cyl, exclude, true);
                 return (d2, n2);
             }
         }
         self.push_limb(cyl, sc);
-        self.claim(hull, start, d, len, r, cyl, exclude);
+        // The search's probe holds the claimed voxels when the limb stayed
+        // within its reach (the probe after a rejected recovery is all round).
+        let kept = recovered || (d - pred).length() * len + 1.0 <= reach;
+        self.claim(hull, start, d, len, r, cyl, exclude, kept);
         (d, n)
     }
 
@@ -1286,11 +1342,14 @@ impl Tracker {
         r: f64,
         cyl: Cylinder,
         exclude: Option<(DVec3, DVec3, f64)>,
+        probe_holds_it: bool,
     ) {
         if matches!(cyl, Cylinder::Torso | Cylinder::Neck) || self.params.claimed_weight >= 1.0 {
             return;
         }
-        self.gather(hull, start, start + d * len, r, 5.0, exclude);
+        if !probe_holds_it {
+            self.gather(hull, start, start + d * len, r, 5.0, exclude);
+        }
         let s = start.as_vec3() - self.probe.anchor;
         let mut claims = std::mem::take(&mut self.claims);
         self.probe
@@ -1347,15 +1406,27 @@ impl Tracker {
             let s = a + b;
             s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0)
         };
+        // Each upper bone is scored once; its lower bones only on the
+        // subsample's points within reach of its far end (all they can touch).
         let mut best = (f64::MIN, current.0, current.1);
+        let reach2 = l2 + contributing_radius(&self.params, r2) + 1.0;
+        let mut near = std::mem::take(&mut *self.focus.borrow_mut());
         for u in picked {
+            let a = score_on(&self.probe_sub, &self.params, start, u, l1, r1).0;
+            let elbow = start + u * l1;
+            let e = elbow.as_vec3() - self.probe_sub.anchor;
+            self.probe_sub
+                .select_near_segment(e, e, reach2 as f32, &mut near);
             for f in fibonacci_sphere(n) {
-                let sc = total(self, &self.probe_sub, u, f);
+                let b = score_on(&near, &self.params, elbow, f, l2, r2).0;
+                let s = a + b;
+                let sc = s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0);
                 if sc > best.0 {
                     best = (sc, u, f);
                 }
             }
         }
+        *self.focus.borrow_mut() = near;
         let (_, u, f) = best;
         let (u, _, _) = self.search_direction(start, u, l1, r1, 0.0, None, pen_upper);
         let elbow = start + u * l1;
