@@ -42,6 +42,99 @@ pub struct RunReport {
     pub dropped_framesets: u64,
     pub health: crate::metrics::Health,
     pub stopped_by: String,
+    /// Whole-run figures from the first pose on: the benchmark a
+    /// `voxcap run --seconds 60` (or a soak) reports.
+    pub bench: BenchReport,
+}
+
+/// Throughput, latency, drops and memory from the first pose to the stop.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BenchReport {
+    /// Seconds from the first pose to the stop.
+    pub seconds: f64,
+    pub poses: u64,
+    pub poses_per_s: f64,
+    /// Exposure to publication, every pose of the run (1 ms bins).
+    pub latency_ms: BenchLatency,
+    /// Framesets dropped oldest-first after the first pose.
+    pub dropped_framesets: u64,
+    /// Resident memory, MB: `warm` 30 s after the first pose, `max` and
+    /// `end` after it, and the change from warm to end, %.
+    pub rss_mb: RssReport,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BenchLatency {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RssReport {
+    pub warm: Option<f64>,
+    pub max: Option<f64>,
+    pub end: Option<f64>,
+    pub drift_pct: Option<f64>,
+}
+
+/// Seconds after the first pose at which memory counts as warmed up.
+const WARM_UP_S: f64 = 30.0;
+
+/// This process's resident set, MB (Linux `/proc/self/statm`).
+fn rss_mb() -> Option<f64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: f64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    Some(pages * 4096.0 / 1e6)
+}
+
+/// Samples what the benchmark report needs once a tick.
+#[derive(Default)]
+struct BenchClock {
+    first_pose: Option<(Instant, u64)>,
+    rss: RssReport,
+}
+
+impl BenchClock {
+    fn tick(&mut self, metrics: &PipelineMetrics) {
+        let now = Instant::now();
+        if self.first_pose.is_none() && metrics.poses_out.load(Ordering::Relaxed) > 0 {
+            self.first_pose = Some((now, metrics.dropped_framesets.load(Ordering::Relaxed)));
+        }
+        let Some((t0, _)) = self.first_pose else {
+            return;
+        };
+        if now.duration_since(t0).as_secs_f64() < WARM_UP_S {
+            return;
+        }
+        if let Some(mb) = rss_mb() {
+            self.rss.warm.get_or_insert(mb);
+            self.rss.max = Some(self.rss.max.map_or(mb, |m| m.max(mb)));
+            self.rss.end = Some(mb);
+        }
+    }
+
+    fn report(&self, metrics: &PipelineMetrics) -> BenchReport {
+        let Some((t0, dropped0)) = self.first_pose else {
+            return BenchReport::default();
+        };
+        let seconds = t0.elapsed().as_secs_f64();
+        let poses = metrics.poses_out.load(Ordering::Relaxed);
+        let [p50, p99, max] = metrics.run_latency_quantiles([0.5, 0.99, 1.0]);
+        let mut rss = self.rss.clone();
+        rss.drift_pct = rss.warm.zip(rss.end).map(|(w, e)| (e - w) / w * 100.0);
+        BenchReport {
+            seconds,
+            poses,
+            poses_per_s: poses as f64 / seconds.max(1e-9),
+            latency_ms: BenchLatency { p50, p99, max },
+            dropped_framesets: metrics
+                .dropped_framesets
+                .load(Ordering::Relaxed)
+                .saturating_sub(dropped0),
+            rss_mb: rss,
+        }
+    }
 }
 
 /// Messages to the tracking stage.
@@ -392,6 +485,7 @@ pub async fn run(
         .min(Duration::from_secs(1));
     let mut ticker = tokio::time::interval(tick);
     let mut last_processed = 0u64;
+    let mut bench = BenchClock::default();
     let stopped_by = loop {
         tokio::select! {
             _ = &mut shutdown => break "signal".to_string(),
@@ -414,6 +508,7 @@ pub async fn run(
                 if opts.seconds.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
                     break "limit".to_string();
                 }
+                bench.tick(&pipeline_metrics);
                 let h = observed.health();
                 // The watchdog is fed only while the pipeline moves: it
                 // processed something, or it has nothing waiting.
@@ -435,6 +530,7 @@ pub async fn run(
     notify.send("STOPPING=1");
     // Health as it was while running (before the pipeline stops).
     let health = observed.health();
+    let bench = bench.report(&pipeline_metrics);
     stop.store(true, Ordering::Relaxed);
     // The reconstruction stage stops; the tracking stage drains what it
     // carved, finishes the files and stops.
@@ -456,6 +552,7 @@ pub async fn run(
         dropped_framesets: health.dropped_framesets,
         health,
         stopped_by,
+        bench,
     };
     outputs.stop().await;
     let capture_result = capture.stop().await;

@@ -23,7 +23,13 @@ struct Recent {
     /// (publication instant, exposure-to-pose latency ms).
     latency: VecDeque<(Instant, f64)>,
     stage_ms: [VecDeque<f64>; 4],
+    /// Every pose's latency since the start, in 1 ms bins (the last bin
+    /// holds everything beyond), for the run report's whole-run quantiles.
+    latency_hist: Vec<u64>,
 }
+
+/// Bins of the whole-run latency histogram, ms.
+const HIST_BINS: usize = 5000;
 
 /// Counters the pipeline thread updates.
 #[derive(Default)]
@@ -77,7 +83,33 @@ impl PipelineMetrics {
                 r.latency.pop_front();
             }
             r.latency.push_back((Instant::now(), l));
+            if r.latency_hist.is_empty() {
+                r.latency_hist = vec![0; HIST_BINS];
+            }
+            let bin = (l.max(0.0) as usize).min(HIST_BINS - 1);
+            r.latency_hist[bin] += 1;
         }
+    }
+
+    /// Nearest-rank quantiles `qs` of every latency recorded since the
+    /// start, ms (the upper edge of the 1 ms bin), or 0 with none.
+    pub fn run_latency_quantiles<const N: usize>(&self, qs: [f64; N]) -> [f64; N] {
+        let r = self.recent.lock().unwrap_or_else(|e| e.into_inner());
+        let total: u64 = r.latency_hist.iter().sum();
+        qs.map(|q| {
+            if total == 0 {
+                return 0.0;
+            }
+            let rank = ((q * total as f64).ceil() as u64).clamp(1, total);
+            let mut seen = 0;
+            for (bin, n) in r.latency_hist.iter().enumerate() {
+                seen += n;
+                if seen >= rank {
+                    return (bin + 1) as f64;
+                }
+            }
+            HIST_BINS as f64
+        })
     }
 
     /// Poses per second over the last 2 s.
