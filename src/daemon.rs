@@ -246,6 +246,22 @@ impl ReconstructStage {
                 cameras |= (f.is_some() as u64) << c;
             }
             if let Err(e) = r.process(&frames[..n.min(64)]) {
+                if let crate::reconstruct::ReconstructError::TooFewCameras { present, needed } = e {
+                    if self
+                        .metrics
+                        .skipped_few_cameras
+                        .fetch_add(1, Ordering::Relaxed)
+                        == 0
+                    {
+                        tracing::warn!(
+                            pulse = fs.pulse,
+                            present,
+                            needed,
+                            "frameset skipped: too few cameras to carve (further skips are counted)"
+                        );
+                    }
+                    continue;
+                }
                 self.metrics.process_errors.fetch_add(1, Ordering::Relaxed);
                 if !error_logged {
                     tracing::warn!(pulse = fs.pulse, error = %e, "frameset not processed (further errors are counted)");

@@ -41,6 +41,8 @@ pub struct PipelineMetrics {
     pub poses_out: AtomicU64,
     pub tracker_lost: AtomicU64,
     pub process_errors: AtomicU64,
+    /// Framesets not carved: fewer cameras than `carve.min_cameras`.
+    pub skipped_few_cameras: AtomicU64,
     /// Framesets dropped between the barrier and the pipeline (oldest first).
     pub dropped_framesets: Arc<AtomicU64>,
     recent: Mutex<Recent>,
@@ -335,6 +337,15 @@ impl Observed {
             "counter",
             "Framesets the pipeline could not process.",
             vec![(String::new(), ld(&p.process_errors) as f64)],
+        );
+        family(
+            "voxcap_framesets_skipped_total",
+            "counter",
+            "Framesets not carved, by reason (too_few_cameras: under carve.min_cameras).",
+            vec![(
+                "{reason=\"too_few_cameras\"}".into(),
+                ld(&p.skipped_few_cameras) as f64,
+            )],
         );
         let stages = p.stages();
         let mut rows = Vec::new();

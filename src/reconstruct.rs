@@ -21,6 +21,9 @@ pub enum ReconstructError {
     Session(#[from] SessionError),
     #[error("{0}")]
     Input(String),
+    /// Too few cameras delivered a frame to carve (`carve.min_cameras`).
+    #[error("frames from {present} cameras; carving needs {needed} (carve.min_cameras)")]
+    TooFewCameras { present: usize, needed: usize },
 }
 
 /// Stage times of the last frameset, ms.
@@ -46,6 +49,7 @@ pub struct Reconstructor {
     segmenters: Vec<Segmenter>,
     silhouettes: Vec<Silhouette>,
     carver: Carver,
+    min_cameras: usize,
     pub hull: Hull,
     pub timing: ReconstructTiming,
     /// Run segmentation and carving on the rayon pool (else on this thread).
@@ -91,6 +95,7 @@ impl Reconstructor {
             silhouettes,
             background,
             carver,
+            min_cameras: carve.min_cameras_of(rig.cameras.len()),
             hull: Hull::default(),
             timing: ReconstructTiming::default(),
             parallel: true,
@@ -99,6 +104,11 @@ impl Reconstructor {
 
     pub fn carver(&self) -> &Carver {
         &self.carver
+    }
+
+    /// Framesets with fewer cameras are not carved.
+    pub fn set_min_cameras(&mut self, n: usize) {
+        self.min_cameras = n.max(1);
     }
 
     /// Replaces the carver (another rule or volume for the same rig).
@@ -118,6 +128,13 @@ impl Reconstructor {
                 frames.len(),
                 self.silhouettes.len()
             )));
+        }
+        let present = frames.iter().filter(|f| f.is_some()).count();
+        if present < self.min_cameras {
+            return Err(ReconstructError::TooFewCameras {
+                present,
+                needed: self.min_cameras,
+            });
         }
         let t0 = Instant::now();
         let cfg = &self.cfg;

@@ -4,7 +4,10 @@
 //! rate into a bounded queue that drops the oldest when compute falls
 //! behind) or as fast as possible; poses to JSONL and a report with timings,
 //! accuracy against the ground truth and the prediction errors of Table I.
+//! Reading and reconstruction run on their own thread, a frameset ahead of
+//! the tracker, as in the daemon.
 
+use crate::carve::Hull;
 use crate::evaluate::{AccuracyMeter, PredictionMeter, Quantiles};
 use crate::pose::Pose;
 use crate::reconstruct::{Reconstructor, background_from_session};
@@ -68,6 +71,8 @@ pub struct Report {
     /// Framesets processed per second of wall time.
     pub fps: f64,
     pub dropped_framesets: usize,
+    /// Framesets with too few cameras to carve (`carve.min_cameras`).
+    pub skipped_framesets: usize,
     pub voxels_mean: f64,
     pub stage_ms: StageMs,
     pub latency_ms: Quantiles,
@@ -109,7 +114,6 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     let first_truth_pulse = truth.keys().next().copied();
     let rate = rig.rate_hz;
     let start_index = (r.manifest().background_framesets as usize).min(r.len());
-    let n = rig.cameras.len();
     let ids: Vec<String> = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let mut poses_out = match &opts.poses {
         Some(p) => Some(std::io::BufWriter::new(
@@ -117,9 +121,6 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         )),
         None => None,
     };
-    let mut buffers: Vec<Vec<u8>> = vec![Vec::new(); n];
-    let mut scratch: Vec<Vec<u8>> = vec![Vec::new(); n];
-    let mut present = vec![false; n];
     let mut tracker: Option<Tracker> = None;
     let mut files: Vec<crate::export::PoseFile> = Vec::new();
     let mut report = Report {
@@ -139,136 +140,109 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     let used_kind = params.predictor;
     let wall = Instant::now();
     let total = r.len() - start_index;
-    // Real time: frameset k arrives at k / rate; a bounded queue drops the oldest.
-    let depth = cfg.raw.sync.queue_depth;
-    let mut queue: VecDeque<usize> = VecDeque::new();
-    let mut next_arrival = 0usize;
     let mut processed = 0usize;
-    loop {
-        let idx = if opts.fast {
-            if next_arrival >= total {
-                break;
-            }
-            next_arrival += 1;
-            next_arrival - 1
-        } else {
-            let elapsed = wall.elapsed().as_secs_f64();
-            let arrived = ((elapsed * rate).floor() as usize + 1).min(total);
-            while next_arrival < arrived {
-                queue.push_back(next_arrival);
-                next_arrival += 1;
-                if queue.len() > depth {
-                    queue.pop_front();
-                    report.dropped_framesets += 1;
-                }
-            }
-            match queue.pop_front() {
-                Some(i) => i,
-                None if next_arrival >= total => break,
-                None => {
-                    let due = next_arrival as f64 / rate;
-                    std::thread::sleep(Duration::from_secs_f64((due - elapsed).max(0.0)));
-                    continue;
-                }
-            }
-        };
-        let i = start_index + idx;
-        let arrival = Duration::from_secs_f64(idx as f64 / rate);
-        let t0 = Instant::now();
-        buffers
-            .par_iter_mut()
-            .zip(scratch.par_iter_mut())
-            .zip(present.par_iter_mut())
-            .enumerate()
-            .try_for_each(|(c, ((b, s), p))| -> anyhow::Result<()> {
-                *p = r.read_frame(i, c as u16, s, b)?;
-                Ok(())
-            })?;
-        let t1 = Instant::now();
-        let frames: Vec<Option<&[u8]>> = buffers
-            .iter()
-            .zip(&present)
-            .map(|(b, p)| p.then_some(b.as_slice()))
-            .collect();
-        rec.process(&frames)?;
-        let fs = r.frameset(i);
-        let hull = &rec.hull;
-        voxels.push(hull.surface_count() as f64);
-        let t2 = Instant::now();
-        if tracker.is_none() {
-            tracker = crate::pipeline::start_tracker(
-                hull,
-                volume.voxel_mm,
-                opts.profile.as_ref(),
-                &params,
-            );
-            if let Some(t) = &tracker {
-                let profile = t.profile().clone();
-                report.init_frameset = Some(i);
-                report.profile = Some(profile.clone());
-                let header = crate::export::Header {
-                    rate_hz: rate,
-                    lengths: profile.lengths,
-                    name: dir.display().to_string(),
-                };
-                for f in &opts.files {
-                    files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
-                }
-            }
-        } else if let Some(t) = tracker.as_mut() {
-            let gm = t
-                .predict_with(PredictorKind::Gm11)
-                .positions(&t.profile().lengths);
-            let cv = t
-                .predict_with(PredictorKind::ConstantVelocity)
-                .positions(&t.profile().lengths);
-            let out = t.track(hull);
-            let t3 = Instant::now();
-            track_ms.push((t3 - t2).as_secs_f64() * 1e3);
-            report.tracked += 1;
-            report.tracker_lost += out.lost as usize;
-            let _ = used_kind;
-            pm_used.add(&out.predicted, &out.joints, volume.min_mm);
-            pm_gm.add(&gm, &out.joints, volume.min_mm);
-            pm_cv.add(&cv, &out.joints, volume.min_mm);
-            let cams: Vec<String> = present
-                .iter()
-                .zip(&ids)
-                .filter(|(p, _)| **p)
-                .map(|(_, id)| id.clone())
-                .collect();
-            let mut pose = Pose::from_track(fs.pulse, fs.t_us, &out, cams);
-            let lat = if opts.fast {
-                (t3 - t0).as_secs_f64() * 1e3
-            } else {
-                (wall.elapsed().saturating_sub(arrival)).as_secs_f64() * 1e3
-            };
-            pose.latency_ms = Some(lat);
-            lat_ms.push(lat);
-            if let (Some(tp), Some(first)) = (truth.get(&fs.pulse), first_truth_pulse) {
-                let after = (fs.pulse - first) as f64 / rate;
-                if after >= opts.skip_s {
-                    acc.add(&out.joints, tp);
-                }
-            }
-            if let Some(w) = poses_out.as_mut() {
-                serde_json::to_writer(&mut *w, &pose)?;
-                w.write_all(b"\n")?;
-            }
-            for f in files.iter_mut() {
-                f.pose(&pose)?;
-            }
-            if let Some(bus) = &opts.bus {
-                bus.publish(pose, Some((&hull.surface_mm, volume.voxel_mm)));
-            }
+    // Two stages, as in the daemon: this thread tracks while a scoped thread
+    // reads and reconstructs the next frameset into a pooled hull.
+    let (dropped, skipped) = std::thread::scope(|scope| -> anyhow::Result<(usize, usize)> {
+        let (carved_tx, carved_rx) = crossbeam_channel::bounded::<Carved>(1);
+        let (free_tx, free_rx) = crossbeam_channel::bounded::<Hull>(HULLS_IN_FLIGHT);
+        for _ in 0..HULLS_IN_FLIGHT {
+            let _ = free_tx.send(Hull::default());
         }
-        let tend = Instant::now();
-        dec_ms.push((t1 - t0).as_secs_f64() * 1e3);
-        sil_ms.push(rec.timing.silhouette_ms);
-        carve_ms.push(rec.timing.carve_ms);
-        total_ms.push((tend - t0).as_secs_f64() * 1e3);
-        processed += 1;
-    }
+        let source = FramesetSource {
+            reader: &r,
+            rec: &mut rec,
+            start_index,
+            total,
+            rate,
+            fast: opts.fast,
+            depth: cfg.raw.sync.queue_depth,
+            wall,
+        };
+        let producer = scope.spawn(move || source.run(carved_tx, free_rx));
+        for c in carved_rx.iter() {
+            let hull = &c.hull;
+            voxels.push(hull.surface_count() as f64);
+            let t2 = Instant::now();
+            if tracker.is_none() {
+                tracker = crate::pipeline::start_tracker(
+                    hull,
+                    volume.voxel_mm,
+                    opts.profile.as_ref(),
+                    &params,
+                );
+                if let Some(t) = &tracker {
+                    let profile = t.profile().clone();
+                    report.init_frameset = Some(c.index);
+                    report.profile = Some(profile.clone());
+                    let header = crate::export::Header {
+                        rate_hz: rate,
+                        lengths: profile.lengths,
+                        name: dir.display().to_string(),
+                    };
+                    for f in &opts.files {
+                        files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
+                    }
+                }
+            } else if let Some(t) = tracker.as_mut() {
+                let gm = t
+                    .predict_with(PredictorKind::Gm11)
+                    .positions(&t.profile().lengths);
+                let cv = t
+                    .predict_with(PredictorKind::ConstantVelocity)
+                    .positions(&t.profile().lengths);
+                let out = t.track(hull);
+                let t3 = Instant::now();
+                track_ms.push((t3 - t2).as_secs_f64() * 1e3);
+                report.tracked += 1;
+                report.tracker_lost += out.lost as usize;
+                pm_used.add(&out.predicted, &out.joints, volume.min_mm);
+                pm_gm.add(&gm, &out.joints, volume.min_mm);
+                pm_cv.add(&cv, &out.joints, volume.min_mm);
+                let cams: Vec<String> = ids
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| c.cameras >> k & 1 == 1)
+                    .map(|(_, id)| id.clone())
+                    .collect();
+                let mut pose = Pose::from_track(c.pulse, c.t_us, &out, cams);
+                let lat = if opts.fast {
+                    (t3 - c.started).as_secs_f64() * 1e3
+                } else {
+                    (wall.elapsed().saturating_sub(c.arrival)).as_secs_f64() * 1e3
+                };
+                pose.latency_ms = Some(lat);
+                lat_ms.push(lat);
+                if let (Some(tp), Some(first)) = (truth.get(&c.pulse), first_truth_pulse) {
+                    let after = (c.pulse - first) as f64 / rate;
+                    if after >= opts.skip_s {
+                        acc.add(&out.joints, tp);
+                    }
+                }
+                if let Some(w) = poses_out.as_mut() {
+                    serde_json::to_writer(&mut *w, &pose)?;
+                    w.write_all(b"\n")?;
+                }
+                for f in files.iter_mut() {
+                    f.pose(&pose)?;
+                }
+                if let Some(bus) = &opts.bus {
+                    bus.publish(pose, Some((&hull.surface_mm, volume.voxel_mm)));
+                }
+            }
+            dec_ms.push(c.decode_ms);
+            sil_ms.push(c.silhouette_ms);
+            carve_ms.push(c.carve_ms);
+            total_ms.push(c.started.elapsed().as_secs_f64() * 1e3);
+            processed += 1;
+            let _ = free_tx.try_send(c.hull);
+        }
+        producer
+            .join()
+            .map_err(|_| anyhow::anyhow!("replay reconstruction thread panicked"))?
+    })?;
+    report.dropped_framesets = dropped;
+    report.skipped_framesets = skipped;
     if let Some(mut w) = poses_out {
         w.flush()?;
     }
@@ -302,4 +276,152 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
             .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
     }
     Ok(report)
+}
+
+/// Hulls in flight between reconstruction and tracking (as in the daemon).
+const HULLS_IN_FLIGHT: usize = 2;
+
+/// A reconstructed frameset, handed from the reading thread to the tracker.
+struct Carved {
+    /// Frameset index in the session.
+    index: usize,
+    pulse: u64,
+    t_us: i64,
+    /// Bit c: camera c has a frame.
+    cameras: u64,
+    hull: Hull,
+    decode_ms: f64,
+    silhouette_ms: f64,
+    carve_ms: f64,
+    /// When reading it began.
+    started: Instant,
+    /// When it arrived, from the start of the replay (real-time pacing).
+    arrival: Duration,
+}
+
+/// Reads framesets (paced in real time into a bounded drop-oldest queue,
+/// or as fast as the tracker takes them) and reconstructs each into a free
+/// hull from the pool.
+struct FramesetSource<'a> {
+    reader: &'a SessionReader,
+    rec: &'a mut Reconstructor,
+    start_index: usize,
+    total: usize,
+    rate: f64,
+    fast: bool,
+    depth: usize,
+    wall: Instant,
+}
+
+impl FramesetSource<'_> {
+    /// Returns the framesets dropped by the real-time queue and those with
+    /// too few cameras to carve.
+    fn run(
+        self,
+        carved: crossbeam_channel::Sender<Carved>,
+        free: crossbeam_channel::Receiver<Hull>,
+    ) -> anyhow::Result<(usize, usize)> {
+        let n = self.reader.rig().cameras.len();
+        let mut buffers: Vec<Vec<u8>> = vec![Vec::new(); n];
+        let mut scratch: Vec<Vec<u8>> = vec![Vec::new(); n];
+        let mut present = vec![false; n];
+        let mut queue: VecDeque<usize> = VecDeque::new();
+        let mut next_arrival = 0usize;
+        let mut dropped = 0usize;
+        let mut skipped = 0usize;
+        let mut spare: Option<Hull> = None;
+        loop {
+            // A free hull first: in fast mode the tracker sets the pace.
+            let mut hull = match spare.take() {
+                Some(h) => h,
+                None => match free.recv() {
+                    Ok(h) => h,
+                    Err(_) => break,
+                },
+            };
+            let idx = if self.fast {
+                if next_arrival >= self.total {
+                    break;
+                }
+                next_arrival += 1;
+                next_arrival - 1
+            } else {
+                // Frameset k arrives at k / rate; the queue drops the oldest.
+                let picked = loop {
+                    let elapsed = self.wall.elapsed().as_secs_f64();
+                    let arrived = ((elapsed * self.rate).floor() as usize + 1).min(self.total);
+                    while next_arrival < arrived {
+                        queue.push_back(next_arrival);
+                        next_arrival += 1;
+                        if queue.len() > self.depth {
+                            queue.pop_front();
+                            dropped += 1;
+                        }
+                    }
+                    match queue.pop_front() {
+                        Some(i) => break Some(i),
+                        None if next_arrival >= self.total => break None,
+                        None => {
+                            let due = next_arrival as f64 / self.rate;
+                            std::thread::sleep(Duration::from_secs_f64((due - elapsed).max(0.0)));
+                        }
+                    }
+                };
+                match picked {
+                    Some(i) => i,
+                    None => break,
+                }
+            };
+            let i = self.start_index + idx;
+            let arrival = Duration::from_secs_f64(idx as f64 / self.rate);
+            let started = Instant::now();
+            let reader = self.reader;
+            buffers
+                .par_iter_mut()
+                .zip(scratch.par_iter_mut())
+                .zip(present.par_iter_mut())
+                .enumerate()
+                .try_for_each(|(c, ((b, s), p))| -> anyhow::Result<()> {
+                    *p = reader.read_frame(i, c as u16, s, b)?;
+                    Ok(())
+                })?;
+            let decode_ms = started.elapsed().as_secs_f64() * 1e3;
+            let frames: Vec<Option<&[u8]>> = buffers
+                .iter()
+                .zip(&present)
+                .map(|(b, p)| p.then_some(b.as_slice()))
+                .collect();
+            match self.rec.process(&frames) {
+                Ok(_) => {}
+                Err(crate::reconstruct::ReconstructError::TooFewCameras { .. }) => {
+                    skipped += 1;
+                    spare = Some(hull);
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            }
+            std::mem::swap(&mut hull, &mut self.rec.hull);
+            let fs = self.reader.frameset(i);
+            let cameras = present
+                .iter()
+                .enumerate()
+                .fold(0u64, |m, (c, p)| m | ((*p as u64) << c));
+            let msg = Carved {
+                index: i,
+                pulse: fs.pulse,
+                t_us: fs.t_us,
+                cameras,
+                hull,
+                decode_ms,
+                silhouette_ms: self.rec.timing.silhouette_ms,
+                carve_ms: self.rec.timing.carve_ms,
+                started,
+                arrival,
+            };
+            if carved.send(msg).is_err() {
+                break;
+            }
+        }
+        Ok((dropped, skipped))
+    }
 }

@@ -7,7 +7,7 @@ use simcams::render::body::{BodyShape, Part, Shape, body_parts};
 use simcams::session::{RenderJob, render_session};
 use std::path::Path;
 use voxcap::carve::{CarveRule, Carver};
-use voxcap::reconstruct::{Reconstructor, background_from_session};
+use voxcap::reconstruct::{ReconstructError, Reconstructor, background_from_session};
 use voxcap::silhouette::iou;
 use voxcap_core::config::{Config, SilhouetteConfig};
 use voxcap_core::rig::Rig;
@@ -190,4 +190,61 @@ fn shadows_need_suppression() {
     );
     assert!(suppressed.mean_iou > plain.mean_iou + 0.02);
     assert!(suppressed.mean_iou >= 0.95);
+}
+
+/// A frameset with frames from fewer cameras than `carve.min_cameras`
+/// (default three quarters of the rig) is refused with a clear error rather
+/// than carved into a hull of mostly phantom volume.
+#[test]
+fn too_few_cameras_are_not_carved() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = rig("lab8.toml");
+    let mut volume = Config::embedded().volume;
+    volume.voxel_mm = 20.0;
+    let job = RenderJob {
+        motion: "builtin:walk".into(),
+        frames: 2,
+        background_frames: 10,
+        masks: false,
+        codec: Codec::Raw,
+        settings: RenderSettings::default(),
+        volume,
+    };
+    let s = dir.path().join("s");
+    render_session(&rig, &job, &s).unwrap();
+    let r = SessionReader::open(&s).unwrap();
+    let sil_cfg = SilhouetteConfig::default();
+    let bg = background_from_session(&r, &sil_cfg).unwrap();
+    let mut carve_cfg = voxcap_core::config::CarveConfig::default();
+    assert_eq!(carve_cfg.min_cameras_of(8), 6);
+    let mut rec = Reconstructor::new(&rig, &volume, &sil_cfg, &carve_cfg, bg.clone()).unwrap();
+    let scratch = &mut Vec::new();
+    let frames: Vec<Vec<u8>> = (0..8)
+        .map(|c| {
+            let mut f = Vec::new();
+            r.read_frame(r.len() - 1, c, scratch, &mut f).unwrap();
+            f
+        })
+        .collect();
+    let with = |k: usize| -> Vec<Option<&[u8]>> {
+        frames
+            .iter()
+            .enumerate()
+            .map(|(c, f)| (c < k).then_some(f.as_slice()))
+            .collect()
+    };
+    match rec.process(&with(5)) {
+        Err(ReconstructError::TooFewCameras { present, needed }) => {
+            assert_eq!((present, needed), (5, 6));
+        }
+        other => panic!(
+            "5 of 8 cameras carved: {:?}",
+            other.map(|h| h.surface_count())
+        ),
+    }
+    assert!(rec.process(&with(6)).unwrap().surface_count() > 100);
+    carve_cfg.min_cameras = Some(8);
+    let mut rec = Reconstructor::new(&rig, &volume, &sil_cfg, &carve_cfg, bg).unwrap();
+    let e = rec.process(&with(7)).unwrap_err();
+    assert!(e.to_string().contains("carve.min_cameras"), "{e}");
 }

@@ -144,3 +144,50 @@ fn body_profile_round_trips() {
     let e = voxcap::body::BodyProfile::load(&path).unwrap_err();
     assert!(e.contains("actor.json") && e.contains("head"), "{e}");
 }
+
+/// Replay is deterministic: reconstruction runs on its own thread a frameset
+/// ahead of the tracker, and two `--fast` replays of one session still give
+/// the same poses, field for field (all but the wall-clock latency).
+#[test]
+fn fast_replay_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig =
+        Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/lab8.toml")).unwrap();
+    let mut cfg = Config::embedded();
+    cfg.volume.voxel_mm = 10.0;
+    let job = simcams::session::RenderJob {
+        motion: "builtin:jacks".into(),
+        frames: 60,
+        background_frames: 10,
+        masks: false,
+        codec: Codec::Raw,
+        settings: Default::default(),
+        volume: cfg.volume,
+    };
+    let s = dir.path().join("s");
+    simcams::session::render_session(&rig, &job, &s).unwrap();
+    let poses = |name: &str| -> Vec<String> {
+        let out = dir.path().join(name);
+        let opts = ReplayOptions {
+            fast: true,
+            poses: Some(out.clone()),
+            ..Default::default()
+        };
+        replay(&s, &cfg, &opts).unwrap();
+        std::fs::read_to_string(&out)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v.as_object_mut().unwrap().remove("latency_ms");
+                v.to_string()
+            })
+            .collect()
+    };
+    let (a, b) = (poses("a.jsonl"), poses("b.jsonl"));
+    assert!(a.len() > 30, "{} poses", a.len());
+    assert_eq!(a.len(), b.len());
+    for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert_eq!(x, y, "pose {k} differs between two replays");
+    }
+}

@@ -446,6 +446,19 @@ pub struct CarveConfig {
     /// Edge of the coarsest cells, in voxels (a power of two: 32 → 160 mm at 5 mm).
     #[serde(default = "default_top_cell")]
     pub top_cell_voxels: u32,
+    /// A frameset with frames from fewer cameras is not carved (counted as
+    /// skipped): from few views the hull is mostly phantom volume, slow to
+    /// track and no use to it. Default: three quarters of the rig, rounded up.
+    #[serde(default)]
+    pub min_cameras: Option<u32>,
+}
+
+impl CarveConfig {
+    /// The fewest cameras a frameset needs to be carved, for a rig of `cameras`.
+    pub fn min_cameras_of(&self, cameras: usize) -> usize {
+        let default = (cameras * 3).div_ceil(4);
+        (self.min_cameras.map_or(default, |m| m as usize)).clamp(1, cameras.max(1))
+    }
 }
 
 fn default_margin() -> f32 {
@@ -468,6 +481,7 @@ impl Default for CarveConfig {
     fn default() -> Self {
         Self {
             tolerate_misses: 0,
+            min_cameras: None,
             rule: CarveRuleConfig::default(),
             margin_px: default_margin(),
             top_cell_voxels: default_top_cell(),
@@ -954,6 +968,18 @@ impl Config {
                 ),
             ));
         }
+        if let Some(m) = c.min_cameras
+            && (m == 0 || m as usize > rig.cameras.len())
+        {
+            return Err(ConfigError::new(
+                path,
+                "carve.min_cameras",
+                format!(
+                    "= {m}: expected 1 to the number of cameras ({})",
+                    rig.cameras.len()
+                ),
+            ));
+        }
         if !(3..=64).contains(&raw.track.window) {
             return Err(ConfigError::new(
                 path,
@@ -1165,6 +1191,35 @@ mod tests {
         let e = load("[trigger]\nmod = \"software\"\n").unwrap_err();
         assert_eq!(e.key, "trigger.mod");
         assert!(e.message.contains("did you mean `mode`"), "{e}");
+    }
+
+    #[test]
+    fn min_cameras_must_fit_the_rig() {
+        let e = load("[carve]\nmin_cameras = 2\n").unwrap_err();
+        assert_eq!(e.key, "carve.min_cameras");
+        assert!(
+            e.message.contains("= 2") && e.message.contains("(1)"),
+            "{e}"
+        );
+        assert!(load("[carve]\nmin_cameras = 0\n").is_err());
+        assert_eq!(
+            load("[carve]\nmin_cameras = 1\n")
+                .unwrap()
+                .raw
+                .carve
+                .min_cameras,
+            Some(1)
+        );
+        // Default: three quarters of the rig, rounded up.
+        let c = CarveConfig::default();
+        assert_eq!(
+            (
+                c.min_cameras_of(16),
+                c.min_cameras_of(8),
+                c.min_cameras_of(1)
+            ),
+            (12, 6, 1)
+        );
     }
 
     #[test]
