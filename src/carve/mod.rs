@@ -948,7 +948,31 @@ impl Hull {
     /// Calls `f` with every slice of surface points whose block meets the
     /// box `[lo, hi]` (mm), and the index of the slice's first point in
     /// [`Self::surface_mm`]. Points in those blocks may lie slightly outside the box.
-    pub fn for_blocks_in(&self, lo: Vec3, hi: Vec3, mut f: impl FnMut(usize, &[Vec3])) {
+    pub fn for_blocks_in(&self, lo: Vec3, hi: Vec3, f: impl FnMut(usize, &[Vec3])) {
+        self.for_blocks_near(lo, hi, None, f)
+    }
+
+    /// As [`Self::for_blocks_in`], over the blocks that may hold a point
+    /// within `lim` of the segment from `a` to `b` only (a block whose
+    /// centre is farther than `lim` plus its half-diagonal holds none).
+    pub fn for_blocks_near_segment(
+        &self,
+        a: Vec3,
+        b: Vec3,
+        lim: f32,
+        f: impl FnMut(usize, &[Vec3]),
+    ) {
+        let l = Vec3::splat(lim);
+        self.for_blocks_near(a.min(b) - l, a.max(b) + l, Some((a, b, lim)), f)
+    }
+
+    fn for_blocks_near(
+        &self,
+        lo: Vec3,
+        hi: Vec3,
+        near: Option<(Vec3, Vec3, f32)>,
+        mut f: impl FnMut(usize, &[Vec3]),
+    ) {
         let Some(g) = self.grid else { return };
         if self.block_start.is_empty() {
             return;
@@ -969,13 +993,49 @@ impl Hull {
         else {
             return;
         };
+        let block_mm = BLOCK as f32 * v;
+        let centre_of = |b: usize, a: usize| -> f32 {
+            gmin[a] + ((self.origin[a] + b * BLOCK) as f32 + BLOCK as f32 * 0.5) * v
+        };
+        // Capsule culling per block: the segment, 1/|seg|², and the reach
+        // squared (the limit plus a block's half-diagonal).
+        let cull = near.map(|(a, b, lim)| {
+            let seg = b - a;
+            let reach = lim + block_mm * 0.5 * 3f32.sqrt();
+            (a, seg, 1.0 / seg.length_squared().max(1e-9), reach * reach)
+        });
         for bz in z0..=z1 {
             for by in y0..=y1 {
                 let row = (bz * bd[1] + by) * bd[0];
-                let s = self.block_start[row + x0] as usize;
-                let e = self.block_start[row + x1 + 1] as usize;
-                if e > s {
-                    f(s, &self.surface_mm[s..e]);
+                let Some((a, seg, inv_len2, reach2)) = cull else {
+                    let s = self.block_start[row + x0] as usize;
+                    let e = self.block_start[row + x1 + 1] as usize;
+                    if e > s {
+                        f(s, &self.surface_mm[s..e]);
+                    }
+                    continue;
+                };
+                let (cy, cz) = (centre_of(by, 1), centre_of(bz, 2));
+                // Runs of consecutive kept blocks go to `f` as one slice.
+                let mut run: Option<usize> = None;
+                for bx in x0..=x1 + 1 {
+                    let keep = bx <= x1 && {
+                        let q = Vec3::new(centre_of(bx, 0), cy, cz) - a;
+                        let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
+                        (q - seg * t).length_squared() <= reach2
+                    };
+                    match (keep, run) {
+                        (true, None) => run = Some(bx),
+                        (false, Some(start)) => {
+                            let s = self.block_start[row + start] as usize;
+                            let e = self.block_start[row + bx] as usize;
+                            if e > s {
+                                f(s, &self.surface_mm[s..e]);
+                            }
+                            run = None;
+                        }
+                        _ => {}
+                    }
                 }
             }
         }

@@ -57,13 +57,13 @@ impl LocalPoints {
         stride: usize,
         exclude: impl Fn(Vec3) -> bool,
     ) {
-        let r = Vec3::splat(radius);
-        let bbox = (anchor - r, anchor + r);
-        self.gather_weighted(hull, anchor, radius, bbox, stride, &[], 1.0, exclude)
+        let near = (anchor, anchor, radius);
+        self.gather_weighted(hull, anchor, radius, near, stride, &[], 1.0, exclude)
     }
 
-    /// As [`Self::gather_every`] over the blocks that meet the box `bbox`
-    /// only (a caller's tighter bound of the region), weighting points
+    /// As [`Self::gather_every`] over the blocks within reach of `near` only
+    /// (a segment and a distance: a caller's tighter bound of the region),
+    /// weighting points
     /// flagged in `claims` (indexed like the hull's surface list) by
     /// `claimed_weight`.
     #[allow(clippy::too_many_arguments)]
@@ -72,7 +72,7 @@ impl LocalPoints {
         hull: &Hull,
         anchor: Vec3,
         radius: f32,
-        bbox: (Vec3, Vec3),
+        near: (Vec3, Vec3, f32),
         stride: usize,
         claims: &[u8],
         claimed_weight: f32,
@@ -81,10 +81,9 @@ impl LocalPoints {
         let stride = stride.max(1);
         let mut left = stride;
         let r2 = radius * radius;
-        let lo = (anchor - Vec3::splat(radius)).max(bbox.0);
-        let hi = (anchor + Vec3::splat(radius)).min(bbox.1);
+        let (a, b, lim) = near;
         self.clear_for(anchor);
-        hull.for_blocks_in(lo, hi, |first, pts| {
+        hull.for_blocks_near_segment(a, b, lim, |first, pts| {
             for (i, p) in pts.iter().enumerate() {
                 let q = *p - anchor;
                 let d2 = q.length_squared();

@@ -133,7 +133,11 @@ pub struct Tracker {
     probe_sub: LocalPoints,
     /// The points of `probe` a fine search step can reach.
     focus: std::cell::RefCell<LocalPoints>,
+    /// Scratch for narrowing `focus` from itself.
+    focus_spare: std::cell::RefCell<LocalPoints>,
     root_probes: Vec<LocalPoints>,
+    /// The points of `root_probes` the root search's small steps can reach.
+    root_focus: Vec<LocalPoints>,
     /// Per hull surface voxel: explained by a limb already fitted this pass.
     claims: Vec<u8>,
     /// Recent search scores per cylinder.
@@ -191,11 +195,13 @@ impl Tracker {
             probe: LocalPoints::default(),
             probe_sub: LocalPoints::default(),
             focus: Default::default(),
+            focus_spare: Default::default(),
             limb_history: Default::default(),
             recoveries: 0,
             chain_recoveries: 0,
             claims: Vec::new(),
             root_probes: Vec::new(),
+            root_focus: Vec::new(),
             girdle_cos: [0.0; 2],
             history: Vec::new(),
             lost_frames: 0,
@@ -388,14 +394,13 @@ fn gather_segment_weighted(
         let inv_len2 = (1.0 / len2) as f32;
         let (a32, seg32) = (a.as_vec3(), seg.as_vec3());
         let torso32 = torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32));
-        // The capsule's box: far smaller than its bounding ball's for a tilted limb.
-        let l = DVec3::splat(lim);
-        let bbox = ((a.min(b) - l).as_vec3(), (a.max(b) + l).as_vec3());
+        // Only the blocks near the capsule: far fewer than its bounding
+        // ball's for a tilted limb.
         probe.gather_weighted(
             hull,
             centre.as_vec3(),
             (half + lim) as f32,
-            bbox,
+            (a.as_vec3(), b.as_vec3(), lim as f32 + 1.0),
             stride,
             claims,
             claimed_weight,
@@ -539,15 +544,26 @@ impl Tracker {
         let outer = contributing_radius(&self.params, r) + 1.0;
         let arm = len.max(ext);
         let mut centre: Option<(DVec3, f64)> = None;
-        let refocus = |focus: &mut LocalPoints, d: DVec3, bound: f64| {
-            let s = (start - d * ext).as_vec3() - self.probe.anchor;
-            let e = (start + d * len).as_vec3() - self.probe.anchor;
-            self.probe
-                .select_near_segment(s, e, (outer + arm * bound) as f32, focus);
-            Some((d, bound))
-        };
         let covered = |centre: Option<(DVec3, f64)>, d: DVec3, margin: f64| {
             centre.is_some_and(|(c, bound)| (d - c).length() + margin <= bound)
+        };
+        // A new focus inside the old one (every direction it covers the old
+        // covered too) is selected from the old focus, else from the probe.
+        let mut spare = std::mem::take(&mut *self.focus_spare.borrow_mut());
+        let mut refocus = |focus: &mut LocalPoints,
+                           old: Option<(DVec3, f64)>,
+                           d: DVec3,
+                           bound: f64| {
+            let s = (start - d * ext).as_vec3() - self.probe.anchor;
+            let e = (start + d * len).as_vec3() - self.probe.anchor;
+            let lim = (outer + arm * bound) as f32;
+            if covered(old, d, bound) {
+                std::mem::swap(focus, &mut spare);
+                spare.select_near_segment(s, e, lim, focus);
+            } else {
+                self.probe.select_near_segment(s, e, lim, focus);
+            }
+            Some((d, bound))
         };
         let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, a: f64, b: f64| {
             let d = tilt(pred, e1, e2, a, b);
@@ -567,7 +583,7 @@ impl Tracker {
             if !covered(centre, d, 1.1 * step)
                 || centre.is_some_and(|(_, bound)| bound > 6.0 * step)
             {
-                centre = refocus(&mut focus, d, 3.0 * step);
+                centre = refocus(&mut focus, centre, d, 3.0 * step);
             }
             let mut moved = false;
             for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
@@ -582,6 +598,8 @@ impl Tracker {
                 step /= 2.0;
             }
         }
+        drop(refocus);
+        *self.focus_spare.borrow_mut() = spare;
         // Through the cylinder's own parameters (eqs 6–7), as the paper does.
         let (theta, psi) = crate::body::angles(best.2.2);
         let (alpha, beta) = cylinder_from_skeleton(theta, psi);
@@ -646,20 +664,16 @@ impl Tracker {
             .map(|j| predicted.get(*j).z)
             .fold(f64::MAX, f64::min);
         let floor_z = self.params.bounds_mm.map(|b| b.0.z).unwrap_or(f64::MIN);
-        let root_score = |t: &Self, delta: DVec3| -> f64 {
+        let part = |t: &Self, c: Cylinder, delta: DVec3| {
+            let d = pred.dir(c.child());
+            let e = t.extension(c);
+            (predicted.get(c.parent()) + delta - d * e, d, l(c.child()) + e)
+        };
+        let root_score = |t: &Self, probes: &[LocalPoints], delta: DVec3| -> f64 {
             let mut sc = 0.0;
             for &c in root_parts {
-                let d = pred.dir(c.child());
-                let e = t.extension(c);
-                sc += score_on(
-                    &probes[c.index()],
-                    &t.params,
-                    predicted.get(c.parent()) + delta - d * e,
-                    d,
-                    l(c.child()) + e,
-                    t.radius(c),
-                )
-                .0;
+                let (start, d, len) = part(t, c, delta);
+                sc += score_on(&probes[c.index()], &t.params, start, d, len, t.radius(c)).0;
             }
             let hc = (head0 + delta).as_vec3() - probes[12].anchor;
             sc += probes[12].count_sphere(hc, head_r as f32) as f64;
@@ -670,10 +684,37 @@ impl Tracker {
             }
             sc
         };
+        // Small steps score on each probe's points near the body translated
+        // by the focus centre (within `bound` of it, all a candidate there
+        // can touch), as the direction searches do; a candidate outside is
+        // scored on the whole probes.
+        let mut focus = std::mem::take(&mut self.root_focus);
+        focus.resize_with(13, LocalPoints::default);
+        let mut centre: Option<(DVec3, f64)> = None;
+        let covered = |centre: Option<(DVec3, f64)>, d: DVec3, margin: f64| {
+            centre.is_some_and(|(c, bound)| (d - c).length() + margin <= bound)
+        };
         let mut delta = DVec3::ZERO;
-        let mut best = root_score(self, delta);
+        let mut best = root_score(self, &probes, delta);
         let mut step = self.params.root_step_mm * widen;
         while step >= 1.0 {
+            if step <= 4.0
+                && (!covered(centre, delta, 1.1 * step)
+                    || centre.is_some_and(|(_, bound)| bound > 6.0 * step))
+            {
+                let bound = 3.0 * step;
+                for &c in root_parts {
+                    let (start, d, len) = part(self, c, delta);
+                    let probe = &probes[c.index()];
+                    let a = start.as_vec3() - probe.anchor;
+                    let b = (start + d * len).as_vec3() - probe.anchor;
+                    let lim = contributing_radius(&self.params, self.radius(c)) + bound + 1.0;
+                    probe.select_near_segment(a, b, lim as f32, &mut focus[c.index()]);
+                }
+                let h = (head0 + delta).as_vec3() - probes[12].anchor;
+                probes[12].select_near_segment(h, h, (head_r + bound + 1.0) as f32, &mut focus[12]);
+                centre = Some((delta, bound));
+            }
             let mut moved = false;
             for d in [
                 DVec3::X,
@@ -684,7 +725,8 @@ impl Tracker {
                 -DVec3::Z,
             ] {
                 let cand = delta + d * step;
-                let sc = root_score(self, cand) - 1e-3 * cand.length();
+                let on = if covered(centre, cand, 0.0) { &focus } else { &probes };
+                let sc = root_score(self, on, cand) - 1e-3 * cand.length();
                 if sc > best {
                     best = sc;
                     delta = cand;
@@ -695,6 +737,7 @@ impl Tracker {
                 step /= 2.0;
             }
         }
+        self.root_focus = focus;
         self.root_probes = probes;
         let mut root = pred.root + delta;
         if let Some((lo, hi)) = self.params.bounds_mm {
