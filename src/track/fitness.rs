@@ -267,6 +267,7 @@ fn shell_score_avx2(
         let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(len), set(r));
         let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
         let cw = set(core_weight);
+        let reach2 = set(k.outer2.max(k.inner2).max(k.eq8));
         let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
         let mut acc = zero;
         let mut cnt = _mm256_setzero_si256();
@@ -297,6 +298,14 @@ fn shell_score_avx2(
                 _mm256_cmp_ps::<_CMP_GE_OQ>(t, zero),
                 _mm256_cmp_ps::<_CMP_LE_OQ>(t, lenv),
             );
+            // Every term needs the point between the ends and within the
+            // widest of the shell, core and eq 8 radii: eight points outside
+            // all add exactly +0, so skip them (most chunks of a probe).
+            let reach = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, reach2));
+            if _mm256_movemask_ps(reach) == 0 {
+                i += 8;
+                continue;
+            }
             let perp = _mm256_sqrt_ps(perp2);
             let off = _mm256_and_ps(_mm256_sub_ps(perp, rv), abs_mask);
             let near = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(off, inv_w)), zero);

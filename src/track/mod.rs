@@ -550,21 +550,19 @@ impl Tracker {
         // A new focus inside the old one (every direction it covers the old
         // covered too) is selected from the old focus, else from the probe.
         let mut spare = std::mem::take(&mut *self.focus_spare.borrow_mut());
-        let mut refocus = |focus: &mut LocalPoints,
-                           old: Option<(DVec3, f64)>,
-                           d: DVec3,
-                           bound: f64| {
-            let s = (start - d * ext).as_vec3() - self.probe.anchor;
-            let e = (start + d * len).as_vec3() - self.probe.anchor;
-            let lim = (outer + arm * bound) as f32;
-            if covered(old, d, bound) {
-                std::mem::swap(focus, &mut spare);
-                spare.select_near_segment(s, e, lim, focus);
-            } else {
-                self.probe.select_near_segment(s, e, lim, focus);
-            }
-            Some((d, bound))
-        };
+        let mut refocus =
+            |focus: &mut LocalPoints, old: Option<(DVec3, f64)>, d: DVec3, bound: f64| {
+                let s = (start - d * ext).as_vec3() - self.probe.anchor;
+                let e = (start + d * len).as_vec3() - self.probe.anchor;
+                let lim = (outer + arm * bound) as f32;
+                if covered(old, d, bound) {
+                    std::mem::swap(focus, &mut spare);
+                    spare.select_near_segment(s, e, lim, focus);
+                } else {
+                    self.probe.select_near_segment(s, e, lim, focus);
+                }
+                Some((d, bound))
+            };
         let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, a: f64, b: f64| {
             let d = tilt(pred, e1, e2, a, b);
             let probe = if covered(centre, d, 0.0) {
@@ -667,7 +665,11 @@ impl Tracker {
         let part = |t: &Self, c: Cylinder, delta: DVec3| {
             let d = pred.dir(c.child());
             let e = t.extension(c);
-            (predicted.get(c.parent()) + delta - d * e, d, l(c.child()) + e)
+            (
+                predicted.get(c.parent()) + delta - d * e,
+                d,
+                l(c.child()) + e,
+            )
         };
         let root_score = |t: &Self, probes: &[LocalPoints], delta: DVec3| -> f64 {
             let mut sc = 0.0;
@@ -725,7 +727,11 @@ impl Tracker {
                 -DVec3::Z,
             ] {
                 let cand = delta + d * step;
-                let on = if covered(centre, cand, 0.0) { &focus } else { &probes };
+                let on = if covered(centre, cand, 0.0) {
+                    &focus
+                } else {
+                    &probes
+                };
                 let sc = root_score(self, on, cand) - 1e-3 * cand.length();
                 if sc > best {
                     best = sc;
