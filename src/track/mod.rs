@@ -596,7 +596,6 @@ impl Tracker {
                 step /= 2.0;
             }
         }
-        drop(refocus);
         *self.focus_spare.borrow_mut() = spare;
         // Through the cylinder's own parameters (eqs 6–7), as the paper does.
         let (theta, psi) = crate::body::angles(best.2.2);
