@@ -5,7 +5,7 @@
 //! then runs silhouettes and carving (rayon) on each frameset; tracking fits
 //! the body to each hull and publishes the pose to the bus, the pose files
 //! and the live outputs. Between them a handoff of one hull and a pool of
-//! [`HULLS_IN_FLIGHT`] hulls. HTTP serves the viewer, `/ws`, `/metrics` and `/health`.
+//! [`crate::pipeline::HULLS_IN_FLIGHT`] hulls. HTTP serves the viewer, `/ws`, `/metrics` and `/health`.
 //! systemd is told READY, a STATUS line and WATCHDOG pings; SIGTERM/SIGINT
 //! finish the pose files and stop; SIGHUP reopens the pose files.
 
@@ -142,12 +142,6 @@ enum Control {
     /// Finish the pose files and open these (SIGHUP).
     Files(Vec<FileOutput>),
 }
-
-/// Hulls in flight between the stages: one being tracked, one waiting. The
-/// reconstruction stage carves into a free one, so when tracking is behind
-/// it waits for a hull and the frameset queue drops the oldest (counted);
-/// memory stays fixed.
-const HULLS_IN_FLIGHT: usize = 2;
 
 /// A carved frameset, from the reconstruction stage to the tracking stage.
 struct Carved {
@@ -315,9 +309,6 @@ impl TrackStage {
         let mut tracking = Tracking::new(cfg.volume.voxel_mm, profile, params);
         let mut file_cfg = cfg.raw.outputs.files.clone();
         let mut files: Vec<PoseFile> = Vec::new();
-        for _ in 0..HULLS_IN_FLIGHT {
-            let _ = self.free_hulls.send(crate::carve::Hull::default());
-        }
         loop {
             if let Ok(Control::Files(next)) = self.control.try_recv() {
                 // Keep the files still at their configured paths; finish the
@@ -465,7 +456,7 @@ pub async fn run(
 
     let stop = Arc::new(AtomicBool::new(false));
     let (control_tx, control_rx) = crossbeam_channel::bounded(4);
-    let (free_tx, free_rx) = crossbeam_channel::bounded(HULLS_IN_FLIGHT);
+    let (free_tx, free_rx) = crate::pipeline::hull_pool();
     let (carved_tx, carved_rx) = crossbeam_channel::bounded(1);
     let reconstruct = ReconstructStage {
         cfg: cfg.clone(),

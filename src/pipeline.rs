@@ -29,6 +29,25 @@ pub enum Step {
     Tracked(Box<TrackOutput>),
 }
 
+/// Hulls in flight between reconstruction and tracking (`voxcap run` and
+/// `voxcap replay`): one being tracked, one waiting. Reconstruction carves
+/// into a free one, so when tracking is behind it waits for a hull (and the
+/// frameset queue before it drops the oldest, counted); memory stays fixed.
+pub const HULLS_IN_FLIGHT: usize = 2;
+
+/// The hull pool: tracking returns hulls on the sender, reconstruction takes
+/// them from the receiver; it starts with [`HULLS_IN_FLIGHT`] empty hulls.
+pub fn hull_pool() -> (
+    crossbeam_channel::Sender<Hull>,
+    crossbeam_channel::Receiver<Hull>,
+) {
+    let (tx, rx) = crossbeam_channel::bounded(HULLS_IN_FLIGHT);
+    for _ in 0..HULLS_IN_FLIGHT {
+        let _ = tx.send(Hull::default());
+    }
+    (tx, rx)
+}
+
 /// The tracking half of a live run: starts a tracker on the first hull
 /// that shows a T-pose, then tracks every hull.
 pub struct Tracking {

@@ -145,10 +145,7 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     // reads and reconstructs the next frameset into a pooled hull.
     let (dropped, skipped) = std::thread::scope(|scope| -> anyhow::Result<(usize, usize)> {
         let (carved_tx, carved_rx) = crossbeam_channel::bounded::<Carved>(1);
-        let (free_tx, free_rx) = crossbeam_channel::bounded::<Hull>(HULLS_IN_FLIGHT);
-        for _ in 0..HULLS_IN_FLIGHT {
-            let _ = free_tx.send(Hull::default());
-        }
+        let (free_tx, free_rx) = crate::pipeline::hull_pool();
         let source = FramesetSource {
             reader: &r,
             rec: &mut rec,
@@ -277,9 +274,6 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
     }
     Ok(report)
 }
-
-/// Hulls in flight between reconstruction and tracking (as in the daemon).
-const HULLS_IN_FLIGHT: usize = 2;
 
 /// A reconstructed frameset, handed from the reading thread to the tracker.
 struct Carved {
