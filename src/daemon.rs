@@ -349,12 +349,7 @@ impl TrackStage {
                     files = open_files(&file_cfg, cfg, t.profile());
                 }
                 Step::Tracked(out) => {
-                    let cams: Vec<String> = ids
-                        .iter()
-                        .enumerate()
-                        .filter(|(i, _)| c.cameras >> i & 1 == 1)
-                        .map(|(_, id)| id.clone())
-                        .collect();
+                    let cams = crate::pipeline::camera_ids(&ids, c.cameras);
                     let mut pose =
                         crate::pose::Pose::from_track(c.pulse, c.t_us as i64, &out, cams);
                     let lat = now_us().saturating_sub(c.t_us) as f64 / 1e3;

@@ -48,6 +48,15 @@ pub fn hull_pool() -> (
     (tx, rx)
 }
 
+/// The ids of the cameras whose bit is set in `mask` (bit c: camera c).
+pub fn camera_ids(ids: &[String], mask: u64) -> Vec<String> {
+    ids.iter()
+        .enumerate()
+        .filter(|(c, _)| mask >> c & 1 == 1)
+        .map(|(_, id)| id.clone())
+        .collect()
+}
+
 /// The tracking half of a live run: starts a tracker on the first hull
 /// that shows a T-pose, then tracks every hull.
 pub struct Tracking {

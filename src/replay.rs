@@ -196,12 +196,7 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                 pm_used.add(&out.predicted, &out.joints, volume.min_mm);
                 pm_gm.add(&gm, &out.joints, volume.min_mm);
                 pm_cv.add(&cv, &out.joints, volume.min_mm);
-                let cams: Vec<String> = ids
-                    .iter()
-                    .enumerate()
-                    .filter(|(k, _)| c.cameras >> k & 1 == 1)
-                    .map(|(_, id)| id.clone())
-                    .collect();
+                let cams = crate::pipeline::camera_ids(&ids, c.cameras);
                 let mut pose = Pose::from_track(c.pulse, c.t_us, &out, cams);
                 let lat = if opts.fast {
                     (t3 - c.started).as_secs_f64() * 1e3

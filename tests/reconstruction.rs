@@ -1,6 +1,8 @@
 //! Reconstruction on rendered sessions: silhouettes against the renderer's
 //! true masks, and the carved hull against the true body surface.
 
+mod common;
+
 use glam::Vec3;
 use simcams::render::RenderSettings;
 use simcams::render::body::{BodyShape, Part, Shape, body_parts};
@@ -201,17 +203,8 @@ fn too_few_cameras_are_not_carved() {
     let rig = rig("lab8.toml");
     let mut volume = Config::embedded().volume;
     volume.voxel_mm = 20.0;
-    let job = RenderJob {
-        motion: "builtin:walk".into(),
-        frames: 2,
-        background_frames: 10,
-        masks: false,
-        codec: Codec::Raw,
-        settings: RenderSettings::default(),
-        volume,
-    };
     let s = dir.path().join("s");
-    render_session(&rig, &job, &s).unwrap();
+    common::render(&rig, "builtin:walk", 2, volume, &s);
     let r = SessionReader::open(&s).unwrap();
     let sil_cfg = SilhouetteConfig::default();
     let bg = background_from_session(&r, &sil_cfg).unwrap();

@@ -1,12 +1,14 @@
 //! Automatic initialisation: the T-pose at the start of rendered sessions is
 //! measured into a body profile and a first pose close to the truth.
 
+mod common;
+
 use std::path::Path;
 use voxcap::reconstruct::{Reconstructor, background_from_session};
 use voxcap::track::init::fit_tpose;
 use voxcap_core::config::Config;
 use voxcap_core::rig::Rig;
-use voxcap_core::session::{Codec, SessionReader};
+use voxcap_core::session::SessionReader;
 use voxcap_core::skeleton::Joint;
 
 fn tpose_errors(rig: &str, motion: &str) -> (Vec<(Joint, f64)>, voxcap::track::init::TPoseFit) {
@@ -18,17 +20,8 @@ fn tpose_errors(rig: &str, motion: &str) -> (Vec<(Joint, f64)>, voxcap::track::i
     )
     .unwrap();
     let cfg = Config::embedded();
-    let job = simcams::session::RenderJob {
-        motion: motion.into(),
-        frames: 3,
-        background_frames: 10,
-        masks: false,
-        codec: Codec::Raw,
-        settings: Default::default(),
-        volume: cfg.volume,
-    };
     let s = dir.path().join("s");
-    simcams::session::render_session(&rig, &job, &s).unwrap();
+    common::render(&rig, motion, 3, cfg.volume, &s);
     let r = SessionReader::open(&s).unwrap();
     let bg = background_from_session(&r, &cfg.raw.silhouette).unwrap();
     let mut rec =

@@ -5,11 +5,12 @@
 //! `voxcap replay --report` and reported in the docs, not asserted (they do
 //! not meet the tracking issue's floors yet).
 
+mod common;
+
 use std::path::Path;
 use voxcap::replay::{ReplayOptions, Report, replay};
 use voxcap_core::config::Config;
 use voxcap_core::rig::Rig;
-use voxcap_core::session::Codec;
 
 fn run(rig: &str, motion: &str, frames: usize) -> Report {
     let dir = tempfile::tempdir().unwrap();
@@ -20,17 +21,8 @@ fn run(rig: &str, motion: &str, frames: usize) -> Report {
     )
     .unwrap();
     let cfg = Config::embedded();
-    let job = simcams::session::RenderJob {
-        motion: motion.into(),
-        frames,
-        background_frames: 10,
-        masks: false,
-        codec: Codec::Raw,
-        settings: Default::default(),
-        volume: cfg.volume,
-    };
     let s = dir.path().join("s");
-    simcams::session::render_session(&rig, &job, &s).unwrap();
+    common::render(&rig, motion, frames, cfg.volume, &s);
     let poses = dir.path().join("poses.jsonl");
     let opts = ReplayOptions {
         fast: true,
@@ -155,17 +147,8 @@ fn fast_replay_is_deterministic() {
         Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/lab8.toml")).unwrap();
     let mut cfg = Config::embedded();
     cfg.volume.voxel_mm = 10.0;
-    let job = simcams::session::RenderJob {
-        motion: "builtin:jacks".into(),
-        frames: 60,
-        background_frames: 10,
-        masks: false,
-        codec: Codec::Raw,
-        settings: Default::default(),
-        volume: cfg.volume,
-    };
     let s = dir.path().join("s");
-    simcams::session::render_session(&rig, &job, &s).unwrap();
+    common::render(&rig, "builtin:jacks", 60, cfg.volume, &s);
     let poses = |name: &str| -> Vec<String> {
         let out = dir.path().join(name);
         let opts = ReplayOptions {

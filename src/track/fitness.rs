@@ -532,17 +532,26 @@ mod tests {
         l
     }
 
+    fn rand_vec(rng: &mut voxcap_core::rng::Rng, lo: f64, hi: f64) -> Vec3 {
+        Vec3::new(
+            rng.range(lo, hi) as f32,
+            rng.range(lo, hi) as f32,
+            rng.range(lo, hi) as f32,
+        )
+    }
+
+    fn rand_dir(rng: &mut voxcap_core::rng::Rng) -> Vec3 {
+        Vec3::new(
+            rng.normal() as f32,
+            rng.normal() as f32,
+            rng.normal() as f32,
+        )
+        .normalize()
+    }
+
     fn cloud(seed: u64, n: usize) -> (Vec<Vec3>, LocalPoints) {
         let mut rng = voxcap_core::rng::Rng::new(seed);
-        let v: Vec<Vec3> = (0..n)
-            .map(|_| {
-                Vec3::new(
-                    rng.range(-300.0, 300.0) as f32,
-                    rng.range(-300.0, 300.0) as f32,
-                    rng.range(-300.0, 300.0) as f32,
-                )
-            })
-            .collect();
+        let v: Vec<Vec3> = (0..n).map(|_| rand_vec(&mut rng, -300.0, 300.0)).collect();
         let l = pts(&v);
         (v, l)
     }
@@ -559,17 +568,8 @@ mod tests {
                     *w = if rng.range(0.0, 1.0) < 0.3 { 0.25 } else { 1.0 };
                 }
                 for _ in 0..40 {
-                    let s = Vec3::new(
-                        rng.range(-50.0, 50.0) as f32,
-                        rng.range(-50.0, 50.0) as f32,
-                        rng.range(-50.0, 50.0) as f32,
-                    );
-                    let d = Vec3::new(
-                        rng.normal() as f32,
-                        rng.normal() as f32,
-                        rng.normal() as f32,
-                    )
-                    .normalize();
+                    let s = rand_vec(&mut rng, -50.0, 50.0);
+                    let d = rand_dir(&mut rng);
                     let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
                     let w = r * 0.35;
                     let portable = shell_score_kernel(&l, s, d, len, r, w, 2.0, 5.0);
@@ -593,12 +593,7 @@ mod tests {
                 0.0,
                 rng.range(-50.0, 50.0) as f32,
             );
-            let d = Vec3::new(
-                rng.normal() as f32,
-                rng.normal() as f32,
-                rng.normal() as f32,
-            )
-            .normalize();
+            let d = rand_dir(&mut rng);
             let (len, r, w) = (200.0, 60.0, 21.0);
             // The capsule reaches r + w (all a score can see) around the axis.
             l.select_near_segment(s, s + d * len, r + w + 1.0, &mut near);
@@ -617,27 +612,12 @@ mod tests {
     fn cylinder_and_sphere_counts_match_brute_force() {
         let mut rng = voxcap_core::rng::Rng::new(4);
         let v: Vec<Vec3> = (0..3000)
-            .map(|_| {
-                Vec3::new(
-                    rng.range(-300.0, 300.0) as f32,
-                    rng.range(-300.0, 300.0) as f32,
-                    rng.range(-300.0, 300.0) as f32,
-                )
-            })
+            .map(|_| rand_vec(&mut rng, -300.0, 300.0))
             .collect();
         let l = pts(&v);
         for _ in 0..50 {
-            let s = Vec3::new(
-                rng.range(-50.0, 50.0) as f32,
-                rng.range(-50.0, 50.0) as f32,
-                rng.range(-50.0, 50.0) as f32,
-            );
-            let d = Vec3::new(
-                rng.normal() as f32,
-                rng.normal() as f32,
-                rng.normal() as f32,
-            )
-            .normalize();
+            let s = rand_vec(&mut rng, -50.0, 50.0);
+            let d = rand_dir(&mut rng);
             let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
             let brute = v
                 .iter()

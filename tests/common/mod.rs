@@ -1,6 +1,6 @@
-//! Helpers shared by the integration tests that run the real binaries:
-//! paths, free ports, peers (simulated devices in processes of their own)
-//! and a tiny HTTP client.
+//! Helpers shared by the integration tests: paths, rendered sessions, free
+//! ports, peers (simulated devices in processes of their own) and a tiny
+//! HTTP client.
 #![allow(dead_code)] // each test binary uses its own subset
 
 use std::io::{BufRead, BufReader, Read, Write};
@@ -10,6 +10,27 @@ use std::time::{Duration, Instant};
 
 pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
+}
+
+/// Renders `frames` framesets of `motion` through `rig` into `out`, after
+/// 10 of the empty room: raw frames, no masks, default render noise.
+pub fn render(
+    rig: &voxcap_core::rig::Rig,
+    motion: &str,
+    frames: usize,
+    volume: voxcap_core::config::Volume,
+    out: &Path,
+) {
+    let job = simcams::session::RenderJob {
+        motion: motion.into(),
+        frames,
+        background_frames: 10,
+        masks: false,
+        codec: voxcap_core::session::Codec::Raw,
+        settings: Default::default(),
+        volume,
+    };
+    simcams::session::render_session(rig, &job, out).unwrap();
 }
 
 /// The simcams binary, built next to voxcap's.
