@@ -11,7 +11,9 @@
 //! clock: when a frame comes earlier than its counter allows (the host sees
 //! frames late, never early, so the anchor was late), when they disagree
 //! and the camera's own exposure timestamps side with the clock (a skipped
-//! trigger), or when the two disagree by the same
+//! trigger, confirmed by the camera's next frame: cameras that stamp frames
+//! with host time look the same in a host stall, and then their next frame
+//! is back on its counter), or when the two disagree by the same
 //! amount on [`RESYNC_AFTER`] frames in a row, the camera is re-anchored on
 //! the clock and the resync counted; a single frame the host
 //! saw late keeps its counter's pulse. A camera that comes back after going
@@ -128,6 +130,21 @@ struct CamState {
     /// Running floor of (arrival − camera timestamp), µs: a frame's transit
     /// above it is how late the host saw it.
     transit_floor: Option<f64>,
+    /// A frame whose exposure timestamp says the camera skipped a trigger,
+    /// waiting for the camera's next frame to tell a skip from a stall.
+    doubt: Option<Doubt>,
+}
+
+/// A frame the counter puts on `by_counter` and the clock (and the camera's
+/// own timestamps) on `by_clock`. Either the camera missed a trigger (its
+/// next frames stay off the counter) or the whole host stalled so the
+/// frame was exposed late (fake and USB cameras stamp frames with host
+/// time), and the next frame is back on its counter. Holding the frame for
+/// one period tells the two apart.
+struct Doubt {
+    frame: Frame,
+    by_counter: i64,
+    by_clock: i64,
 }
 
 impl CamState {
@@ -212,6 +229,7 @@ impl PulseBarrier {
                 latency_us: s.latency_us.get(i).copied().unwrap_or(0.0),
                 held: Vec::new(),
                 transit_floor: None,
+                doubt: None,
             })
             .collect();
         PulseBarrier {
@@ -251,8 +269,9 @@ impl PulseBarrier {
             c.settling = None;
             c.disagreement = (0, 0);
             c.last_placed = None;
-            self.stats.stale_frames += c.held.len() as u64;
+            self.stats.stale_frames += c.held.len() as u64 + c.doubt.is_some() as u64;
             c.held.clear();
+            c.doubt = None;
         }
     }
 
@@ -352,6 +371,23 @@ impl PulseBarrier {
                 }
             }
         }
+        if let (Some(d), Some((c0, p0))) = (&self.cams[ci].doubt, self.cams[ci].anchor) {
+            // The frame after a doubtful one settles it: back on the old
+            // counter means the host stalled; off by as much as the doubtful
+            // frame was means the camera really skipped a trigger.
+            let by_old_counter = p0 + f.frame_counter as i64 - c0 as i64;
+            // Any other follower leaves the doubtful frame's own timestamps
+            // to decide (a skip), as they would have without the wait.
+            let stalled = by_clock == by_old_counter;
+            if stalled {
+                tracing::debug!(
+                    camera = ci,
+                    pulse = d.by_counter,
+                    "a frame exposed late in a host stall kept its counter's pulse"
+                );
+            }
+            self.resolve_doubt(ci, stalled, clock, out);
+        }
         let cam = &mut self.cams[ci];
         let pulse = match cam.anchor {
             None => {
@@ -381,9 +417,13 @@ impl PulseBarrier {
                     // than the anchor predicts proves the anchor frame was late.
                     Some("frame earlier than its anchor allows: re-anchored")
                 } else if camera_clock_says_skip {
-                    Some(
-                        "camera skipped a trigger (its timestamps agree with the clock model): re-anchored",
-                    )
+                    // Placed once the next frame tells a skip from a stall.
+                    cam.doubt = Some(Doubt {
+                        frame: f,
+                        by_counter,
+                        by_clock,
+                    });
+                    return;
                 } else if off >= REANCHOR_AT_ONCE {
                     // No late frame but a counter that started over: settle afresh.
                     self.stats.resyncs += 1;
@@ -422,6 +462,37 @@ impl PulseBarrier {
             }
         };
         if self.place(ci, f, pulse, clock) {
+            self.complete_upto(pulse, out);
+        }
+    }
+
+    /// Places camera `ci`'s doubtful frame: on its counter's pulse after a
+    /// host stall, else on the clock's (a skipped trigger: re-anchored).
+    fn resolve_doubt(
+        &mut self,
+        ci: usize,
+        stalled: bool,
+        clock: &ClockView,
+        out: &mut Vec<FrameSet>,
+    ) {
+        let Some(d) = self.cams[ci].doubt.take() else {
+            return;
+        };
+        let pulse = if stalled {
+            d.by_counter
+        } else {
+            self.stats.resyncs += 1;
+            tracing::debug!(
+                camera = ci,
+                by_counter = d.by_counter,
+                by_clock = d.by_clock,
+                "camera skipped a trigger (its timestamps agree with the clock model): re-anchored"
+            );
+            self.cams[ci].anchor = Some((d.frame.frame_counter, d.by_clock));
+            self.cams[ci].disagreement = (0, 0);
+            d.by_clock
+        };
+        if self.place(ci, d.frame, pulse, clock) {
             self.complete_upto(pulse, out);
         }
     }
@@ -521,12 +592,28 @@ impl PulseBarrier {
             }
         }
         self.release_held(Some(now_us), out);
-        // A held first frame may belong one pulse before the clock's guess:
-        // framesets from there on wait for it.
+        if let Some(clock) = self.clock {
+            // No next frame by the deadline: the doubtful frame's timestamps decide.
+            for ci in 0..self.cams.len() {
+                let overdue = self.cams[ci].doubt.as_ref().is_some_and(|d| {
+                    now_us as f64 > clock.host_us_of(d.by_counter as f64) + self.s.deadline_us
+                });
+                if overdue {
+                    self.resolve_doubt(ci, false, &clock, out);
+                }
+            }
+        }
+        // A held first frame may belong one pulse before the clock's guess,
+        // a doubtful one on its counter's pulse: framesets from there on
+        // wait for them.
         let hold_from = self
             .cams
             .iter()
-            .filter_map(|c| c.held.first().map(|(_, p)| p - 1))
+            .filter_map(|c| {
+                let held = c.held.first().map(|(_, p)| p - 1);
+                let doubt = c.doubt.as_ref().map(|d| d.by_counter.min(d.by_clock));
+                held.into_iter().chain(doubt).min()
+            })
             .min()
             .unwrap_or(i64::MAX);
         let due: Vec<i64> = self
@@ -571,6 +658,11 @@ impl PulseBarrier {
     /// Sends everything pending (at shutdown).
     pub fn flush(&mut self, out: &mut Vec<FrameSet>) {
         self.release_held(None, out);
+        if let Some(clock) = self.clock {
+            for ci in 0..self.cams.len() {
+                self.resolve_doubt(ci, false, &clock, out);
+            }
+        }
         let keys: Vec<i64> = self.pending.keys().copied().collect();
         for k in keys {
             self.emit(k, out);

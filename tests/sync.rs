@@ -123,6 +123,55 @@ fn every_frame_lands_on_its_pulse() {
 }
 
 #[test]
+fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
+    // 16 cameras that stamp frames with host time (like Aravis's fake
+    // camera, or USB cameras): a 0.8-period host stall delays pulse 40's
+    // exposure on every camera at once, timestamps included, so the clock
+    // and the camera timestamps both say pulse 41. The next frames come on
+    // time and on their counters: nobody skipped a trigger.
+    let start = 10_000_000u64;
+    let pool = FramePool::new(16 * 62, 1);
+    let mut b = PulseBarrier::new(
+        16,
+        BarrierSettings {
+            deadline_us: 120_000.0,
+            live_timeout_us: 500_000,
+            latency_us: vec![0.0; 16],
+        },
+    );
+    let clk = clock(1, start);
+    let mut out = Vec::new();
+    for p in 1..=60u64 {
+        for c in 0..16u16 {
+            let stall = if p == 40 { 0.8 * PERIOD } else { 0.0 };
+            let exposed = start as f64 + p as f64 * PERIOD + stall + 40.0 * c as f64;
+            let arrival = (exposed + 4_000.0) as u64;
+            b.poll(arrival, &mut out);
+            let f = frame_ts(&pool, c, 100 * c as u64 + p, arrival, exposed as i64);
+            b.push(f, &clk, &mut out);
+        }
+    }
+    b.poll(start + 61 * PERIOD as u64 + 200_000, &mut out);
+    b.flush(&mut out);
+    assert_eq!(out.len(), 60);
+    for (i, fs) in out.iter().enumerate() {
+        assert_eq!(fs.pulse, i as u64 + 1);
+        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
+        for f in fs.frames.iter().flatten() {
+            assert_eq!(f.frame_counter - 100 * f.camera as u64, fs.pulse);
+        }
+    }
+    assert_eq!(
+        (
+            b.stats.resyncs,
+            b.stats.late_frames,
+            b.stats.duplicate_frames
+        ),
+        (0, 0, 0)
+    );
+}
+
+#[test]
 fn a_late_first_frame_lands_on_its_own_pulse() {
     // Camera 1's first frame after the start arrives 0.85 periods late: the
     // clock alone would put it on pulse 2. It is held until its second frame,
