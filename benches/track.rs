@@ -1,6 +1,8 @@
 //! Tracking speed on the paper16 rig at 5 mm, one core: a walking person's
-//! hulls (carved once, before timing) tracked from the measured T-pose, 30
-//! framesets per iteration. Target (median): ≤ 10 ms per frameset.
+//! hulls (carved once, before timing). The tracker starts from the measured
+//! T-pose and is warmed up on the walk's first 30 framesets; each iteration
+//! then tracks the next 30 from where the warm-up ended (one continuous walk,
+//! no jump back in time). Target (median): ≤ 10 ms per frameset.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use voxcap::carve::Hull;
@@ -18,7 +20,7 @@ fn hulls() -> (Vec<Hull>, voxcap::track::init::TPoseFit) {
     let cfg = Config::embedded();
     let job = simcams::session::RenderJob {
         motion: "builtin:walk".into(),
-        frames: 60 + FRAMES,
+        frames: 60 + 2 * FRAMES,
         background_frames: 10,
         masks: false,
         codec: Codec::Raw,
@@ -48,7 +50,7 @@ fn hulls() -> (Vec<Hull>, voxcap::track::init::TPoseFit) {
     };
     let fit = fit_tpose(&carve(10), cfg.volume.voxel_mm).unwrap();
     // The walk proper starts after the T-pose hold and blend (1.5 s).
-    let hulls = (0..FRAMES).map(|k| carve(10 + 45 + k)).collect();
+    let hulls = (0..2 * FRAMES).map(|k| carve(10 + 45 + k)).collect();
     (hulls, fit)
 }
 
@@ -60,19 +62,39 @@ fn bench(c: &mut Criterion) {
     let cfg = Config::embedded();
     let (hulls, fit) = hulls();
     let params = track_params(&cfg, cfg.volume.voxel_mm);
-    // Warm the tracker up to the walk, then time the same 30 framesets.
+    // Warm the tracker up on the walk, then time the 30 framesets after.
+    let (warm_up, timed) = hulls.split_at(FRAMES);
     let mut warm = Tracker::new(fit.profile.clone(), initial_state(&fit), params.clone());
-    for h in &hulls {
+    for h in warm_up {
         warm.track(h);
     }
     let start = *warm.state();
+    // The figure is the median per frameset: time each one (the
+    // criterion figure below is their mean).
+    let mut t = Tracker::new(fit.profile.clone(), start, params.clone());
+    let mut ms: Vec<f64> = timed
+        .iter()
+        .map(|h| {
+            let t0 = std::time::Instant::now();
+            t.track(h);
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    eprintln!(
+        "track per frameset over {} framesets: median {:.1} ms, p90 {:.1} ms, max {:.1} ms",
+        ms.len(),
+        ms[ms.len() / 2],
+        ms[ms.len() * 9 / 10],
+        ms[ms.len() - 1]
+    );
     let mut g = c.benchmark_group("track_paper16_5mm");
     g.throughput(Throughput::Elements(FRAMES as u64));
     g.sample_size(10);
     g.bench_function("walk", |b| {
         b.iter(|| {
             let mut t = Tracker::new(fit.profile.clone(), start, params.clone());
-            for h in &hulls {
+            for h in timed {
                 t.track(h);
             }
         })

@@ -84,6 +84,19 @@ pub struct Report {
     pub profile: Option<crate::body::BodyProfile>,
     /// Framesets on which the fit collapsed.
     pub tracker_lost: usize,
+    /// How often the tracker searched beyond its prediction.
+    pub recoveries: Recoveries,
+}
+
+/// Searches beyond the prediction, over the replay.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Recoveries {
+    /// Limb searches that fell back to all directions around the joint.
+    pub limbs: u64,
+    /// Two-bone chains (arm, leg) re-acquired as a whole.
+    pub chains: u64,
+    /// Fits taken from a second try started at the hull's middle.
+    pub relocations: u64,
 }
 
 pub fn track_params(cfg: &Config, voxel_mm: f64) -> TrackParams {
@@ -263,6 +276,13 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         constant_velocity: pm_cv.result(),
         gm11_fallbacks: tracker.as_ref().map(|t| t.fallbacks()).unwrap_or(0),
     };
+    if let Some(t) = &tracker {
+        report.recoveries = Recoveries {
+            limbs: t.recoveries,
+            chains: t.chain_recoveries,
+            relocations: t.relocations,
+        };
+    }
     if let Some(p) = &opts.report {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
             .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;

@@ -64,9 +64,7 @@ fn run(rig: &str, motion: &str, frames: usize) -> Report {
     report
 }
 
-/// `max_lost`: frames with a joint over 150 mm off. The target is zero
-/// everywhere; the walk still loses a forearm for a few frames when it swings
-/// in front of the torso (see docs/tracking.md), which this bound records.
+/// `max_lost`: frames with a joint over 150 mm off (the target is zero).
 fn assert_floors(r: &Report, motion: &str, mpjpe: f64, p95: f64, max_lost: usize) {
     let a = r.accuracy.as_ref().unwrap();
     assert!(a.frames > 100, "{motion}: only {} frames scored", a.frames);
@@ -100,7 +98,7 @@ fn assert_floors(r: &Report, motion: &str, mpjpe: f64, p95: f64, max_lost: usize
 #[test]
 fn walking_is_tracked_on_paper16() {
     let r = run("paper16.toml", "builtin:walk", 200);
-    assert_floors(&r, "builtin:walk", 30.0, 60.0, 4);
+    assert_floors(&r, "builtin:walk", 30.0, 60.0, 0);
 }
 
 #[test]
@@ -173,4 +171,63 @@ fn fast_replay_is_deterministic() {
     for (k, (x, y)) in a.iter().zip(&b).enumerate() {
         assert_eq!(x, y, "pose {k} differs between two replays");
     }
+}
+
+/// A fit that has drifted off the person (here: put 400 mm beside them, as
+/// after a long loss) is tried again from the middle of the hull, and that
+/// second fit is taken because it explains the voxels.
+#[test]
+fn a_fit_beside_the_person_is_relocated_onto_them() {
+    use voxcap::reconstruct::{Reconstructor, background_from_session};
+    use voxcap_core::session::SessionReader;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let rig =
+        Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/paper16.toml")).unwrap();
+    let cfg = Config::embedded();
+    let s = dir.path().join("s");
+    common::render(&rig, "builtin:walk", 40, cfg.volume, &s);
+    let r = SessionReader::open(&s).unwrap();
+    let bg = background_from_session(&r, &cfg.raw.silhouette).unwrap();
+    let mut rec =
+        Reconstructor::new(&rig, &cfg.volume, &cfg.raw.silhouette, &cfg.raw.carve, bg).unwrap();
+    let truth = r.read_truth().unwrap();
+    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let (mut scratch, mut bufs) = (Vec::new(), vec![Vec::new(); rig.cameras.len()]);
+    let mut tracker = None;
+    let first = r.manifest().background_framesets as usize;
+    for i in first..r.len() {
+        for (c, b) in bufs.iter_mut().enumerate() {
+            r.read_frame(i, c as u16, &mut scratch, b).unwrap();
+        }
+        let frames: Vec<Option<&[u8]>> = bufs.iter().map(|b| Some(b.as_slice())).collect();
+        rec.process(&frames).unwrap();
+        let Some(t) = tracker.as_mut() else {
+            tracker =
+                voxcap::pipeline::start_tracker(&rec.hull, cfg.volume.voxel_mm, None, &params);
+            continue;
+        };
+        let pulse = r.frameset(i).pulse;
+        let true_root = truth
+            .iter()
+            .find(|t| t.pulse == pulse)
+            .unwrap()
+            .joints
+            .get(Joint::Root);
+        if i == first + 25 {
+            let mut off = *t.state();
+            off.root.x += 400.0;
+            t.reset(off);
+            let out = t.track(&rec.hull);
+            let err = (out.joints.get(Joint::Root) - true_root).length();
+            assert_eq!(t.relocations, 1, "the displaced fit was tried again");
+            assert!(
+                err < 60.0,
+                "root {err:.0} mm from the truth after relocation"
+            );
+            return;
+        }
+        t.track(&rec.hull);
+    }
+    panic!("the session ended before the displacement");
 }

@@ -67,8 +67,22 @@ pub struct TrackParams {
     /// A two-bone chain (arm, leg) one of whose searches scored under this
     /// fraction of its recent median is re-acquired as a whole.
     pub chain_recover_fraction: f64,
+    /// An arm re-acquired after a collapse is also sought from its shoulder
+    /// turned about the breast by each of these angles (up, down, forward,
+    /// back), degrees: the shoulder is where the torso fit put it, and that
+    /// can be off when the chest leans or twists.
+    pub shoulder_shift_deg: Vec<f64>,
+    /// A chain from a moved shoulder is taken only when it scores this many
+    /// times the best chain from the shoulder where it was.
+    pub shifted_start_margin: f64,
     /// Largest elbow flexion, degrees (the forearm folding onto the upper arm).
     pub max_elbow_flex_deg: f64,
+    /// A fit is tried again from the middle of the hull (see
+    /// [`Tracker::track`]) when its fitness is under this fraction of the
+    /// recent median, or its root this far (mm) from the hull's horizontal
+    /// median.
+    pub relocate_fraction: f64,
+    pub relocate_mm: f64,
     /// Largest axial twist of the shoulders against the hips, degrees.
     pub max_torso_twist_deg: f64,
     /// Largest root displacement a prediction may propose per frameset, mm.
@@ -99,7 +113,11 @@ impl Default for TrackParams {
             recover_directions: 400,
             chain_recover_fraction: 0.35,
             max_torso_twist_deg: 50.0,
+            shoulder_shift_deg: vec![12.0, 24.0],
+            shifted_start_margin: 1.3,
             max_elbow_flex_deg: 135.0,
+            relocate_fraction: 0.7,
+            relocate_mm: 150.0,
             max_root_step_mm: 120.0,
             max_turn_deg: 40.0,
             bounds_mm: None,
@@ -151,6 +169,30 @@ pub struct Tracker {
     history: Vec<f64>,
     lost_frames: u32,
     widen: f64,
+    /// The latest state whose fitness was near the recent median.
+    last_good: State,
+    /// Fits tried again from the hull's middle, and taken.
+    pub relocations: u64,
+    centre_scratch: (Vec<f32>, Vec<f32>),
+}
+
+/// The horizontal median of the hull's surface voxels (every 4th), mm;
+/// `None` for an almost empty hull.
+fn hull_centre_xy(hull: &Hull, scratch: &mut (Vec<f32>, Vec<f32>)) -> Option<glam::DVec2> {
+    let (xs, ys) = scratch;
+    xs.clear();
+    ys.clear();
+    for p in hull.surface_mm.iter().step_by(4) {
+        xs.push(p.x);
+        ys.push(p.y);
+    }
+    if xs.len() < 100 {
+        return None;
+    }
+    let mid = xs.len() / 2;
+    let x = *xs.select_nth_unstable_by(mid, f32::total_cmp).1;
+    let y = *ys.select_nth_unstable_by(mid, f32::total_cmp).1;
+    Some(glam::DVec2::new(x as f64, y as f64))
 }
 
 /// First of the three series (direction cosines x, y, z) of joint `j`.
@@ -206,6 +248,9 @@ impl Tracker {
             history: Vec::new(),
             lost_frames: 0,
             widen: 1.0,
+            last_good: state,
+            relocations: 0,
+            centre_scratch: Default::default(),
         };
         t.girdle_cos = girdle_cos;
         t.push_state();
@@ -903,9 +948,9 @@ impl Tracker {
                     let fwd = (sh - th).dot(pelvis_fwd);
                     (if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 }) + flex_limit(th, sh, 155.0)
                 };
-                if let Some((u, w)) = self.recover_chain(
+                if let Some((_, u, w)) = self.recover_chain(
                     hull,
-                    hp,
+                    &[hp],
                     (thigh, d),
                     [(l(knee), ct), (l(ankle), cs)],
                     torso_excl,
@@ -1089,9 +1134,27 @@ impl Tracker {
             fitness[cf.index()] = f;
             if self.collapsed(cu) || self.collapsed(cf) {
                 let elbow_pair = |up: DVec3, fa: DVec3| flex_limit(up, fa, max_elbow);
-                if let Some((u, w)) = self.recover_chain(
+                // The shoulder itself may be off (a chest twisted or
+                // leaning more than the torso fit says): the chain is also
+                // sought from the shoulder moved along the girdle's sphere.
+                let bp = pos.get(Joint::Breast);
+                let sd = s.dir(sh);
+                let lift = spine.cross(sd).normalize_or(DVec3::X);
+                let shoulder_dirs: Vec<DVec3> = std::iter::once(sd)
+                    .chain(self.params.shoulder_shift_deg.iter().flat_map(|&deg| {
+                        let a = deg.to_radians();
+                        [
+                            DQuat::from_axis_angle(lift, a) * sd,
+                            DQuat::from_axis_angle(lift, -a) * sd,
+                            DQuat::from_axis_angle(spine, a) * sd,
+                            DQuat::from_axis_angle(spine, -a) * sd,
+                        ]
+                    }))
+                    .collect();
+                let starts: Vec<DVec3> = shoulder_dirs.iter().map(|d| bp + *d * l(sh)).collect();
+                if let Some((k, u, w)) = self.recover_chain(
                     hull,
-                    sp,
+                    &starts,
                     (upper, d),
                     [(l(el), cu), (l(ha), cf)],
                     torso_excl,
@@ -1099,6 +1162,7 @@ impl Tracker {
                     &elbow_pair,
                 ) {
                     self.chain_recoveries += 1;
+                    s.set_dir(sh, shoulder_dirs[k]);
                     s.set_dir(el, u);
                     s.set_dir(ha, w);
                 }
@@ -1123,13 +1187,43 @@ impl Tracker {
             Cylinder::RThigh,
         ];
         let (s1, _, _) = self.fit_pass(hull, pred, &core, 1.0);
-        let (s, fitness, head_fitness) = self.fit_pass(hull, s1, &Cylinder::ALL, 0.5);
+        let (mut s, mut fitness, mut head_fitness) = self.fit_pass(hull, s1, &Cylinder::ALL, 0.5);
+        let sum = |f: &[u32; 12], h: u32| f.iter().map(|v| *v as f64).sum::<f64>() + h as f64;
+        let mut total = sum(&fitness, head_fitness);
+        let reference = median(&self.history);
+        // --- Relocation: a fit that explains too little, or whose root has
+        // left the middle of the hull, is tried again: the last good pose,
+        // moved to the hull's middle. Taken when it explains more.
+        if self.history.len() >= 10
+            && let Some(c) = hull_centre_xy(hull, &mut self.centre_scratch)
+        {
+            let off = (c - s.root.truncate()).length();
+            let weak = total < self.params.relocate_fraction * reference;
+            if weak || off > self.params.relocate_mm {
+                // A try that is not taken leaves no trace (the limb
+                // histories stay the first fit's).
+                let kept = self.limb_history.clone();
+                let mut start = self.last_good;
+                start.root.x = c.x;
+                start.root.y = c.y;
+                let (c1, _, _) = self.fit_pass(hull, start, &core, 1.0);
+                let (c2, f2, h2) = self.fit_pass(hull, c1, &Cylinder::ALL, 0.5);
+                let t2 = sum(&f2, h2);
+                if t2 > total * 1.05 {
+                    self.relocations += 1;
+                    (s, fitness, head_fitness, total) = (c2, f2, h2, t2);
+                } else {
+                    self.limb_history = kept;
+                }
+            }
+        }
         // --- Step 5 and loss detection.
         self.state = s;
         self.push_state();
-        let total: f64 = fitness.iter().map(|v| *v as f64).sum::<f64>() + head_fitness as f64;
-        let reference = median(&self.history);
         let lost = self.history.len() >= 10 && total < 0.5 * reference;
+        if self.history.len() < 10 || total >= 0.8 * reference {
+            self.last_good = s;
+        }
         if lost {
             self.lost_frames += 1;
             self.widen = (1.0 + self.lost_frames as f64 * 0.5).min(3.0);
@@ -1414,23 +1508,68 @@ impl Tracker {
     }
 
     /// Re-acquires a two-bone chain (upper arm and forearm, thigh and shank)
-    /// whose fit collapsed: the best few upper-bone directions all around
-    /// `start`, each with its best lower bone, scored together. Returns the
-    /// pair when it explains more voxels than `current` does.
+    /// whose fit collapsed: from each of `starts` (the chain's current root
+    /// joint first, then alternatives the girdle allows), the best few
+    /// upper-bone directions all around it, each with its best lower bone,
+    /// scored together. Returns the start's index and the pair when it
+    /// explains more voxels than `current` (from `starts[0]`) does.
     #[allow(clippy::too_many_arguments)]
     fn recover_chain(
         &mut self,
         hull: &Hull,
-        start: DVec3,
+        starts: &[DVec3],
         current: (DVec3, DVec3),
         bones: [(f64, Cylinder); 2],
         exclude: Option<(DVec3, DVec3, f64)>,
         pen_upper: &dyn Fn(DVec3) -> f64,
         pen_lower: &dyn Fn(DVec3, DVec3) -> f64,
-    ) -> Option<(DVec3, DVec3)> {
+    ) -> Option<(usize, DVec3, DVec3)> {
         let [(l1, c1), (l2, c2)] = bones;
         let (r1, r2) = (self.radius(c1), self.radius(c2));
-        self.gather(hull, start, start, r1.max(r2), l1 + l2 + 10.0, exclude);
+        let total = |t: &Self, start: DVec3, u: DVec3, f: DVec3| {
+            let a = score_on(&t.probe, &t.params, start, u, l1, r1).0;
+            let b = score_on(&t.probe, &t.params, start + u * l1, f, l2, r2).0;
+            let s = a + b;
+            s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0)
+        };
+        let mut now = f64::MIN;
+        let mut best: Option<(f64, usize, DVec3, DVec3)> = None;
+        for (k, &start) in starts.iter().enumerate() {
+            self.gather(hull, start, start, r1.max(r2), l1 + l2 + 10.0, exclude);
+            if k == 0 {
+                now = total(self, start, current.0, current.1);
+            }
+            let (u, f) = self.best_chain(start, bones, pen_upper, pen_lower);
+            let new = total(self, start, u, f);
+            // Moving the chain's root joint is a hypothesis of its own: it
+            // has to explain clearly more than the chain from where it was.
+            let margin = if k == 0 {
+                1.0
+            } else {
+                self.params.shifted_start_margin
+            };
+            if best.is_none_or(|b| new > margin * b.0) {
+                best = Some((new, k, u, f));
+            }
+        }
+        let (new, k, u, f) = best?;
+        let typical =
+            median(&self.limb_history[c1.index()]) + median(&self.limb_history[c2.index()]);
+        (new > 1.3 * now.max(0.0) && new >= self.params.recover_fraction * typical)
+            .then_some((k, u, f))
+    }
+
+    /// The best chain from `start` on the gathered probe: coarse directions
+    /// all around, then refined.
+    fn best_chain(
+        &mut self,
+        start: DVec3,
+        bones: [(f64, Cylinder); 2],
+        pen_upper: &dyn Fn(DVec3) -> f64,
+        pen_lower: &dyn Fn(DVec3, DVec3) -> f64,
+    ) -> (DVec3, DVec3) {
+        let [(l1, c1), (l2, c2)] = bones;
+        let (r1, r2) = (self.radius(c1), self.radius(c2));
         let n = self.params.recover_directions / 2;
         let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
             .map(|u| {
@@ -1448,15 +1587,9 @@ impl Tracker {
                 break;
             }
         }
-        let total = |t: &Self, probe: &LocalPoints, u: DVec3, f: DVec3| {
-            let a = score_on(probe, &t.params, start, u, l1, r1).0;
-            let b = score_on(probe, &t.params, start + u * l1, f, l2, r2).0;
-            let s = a + b;
-            s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0)
-        };
         // Each upper bone is scored once; its lower bones only on the
         // subsample's points within reach of its far end (all they can touch).
-        let mut best = (f64::MIN, current.0, current.1);
+        let mut best = (f64::MIN, DVec3::Z, DVec3::Z);
         let reach2 = l2 + contributing_radius(&self.params, r2) + 1.0;
         let mut near = std::mem::take(&mut *self.focus.borrow_mut());
         for u in picked {
@@ -1479,12 +1612,7 @@ impl Tracker {
         let (u, _, _) = self.search_direction(start, u, l1, r1, 0.0, None, pen_upper);
         let elbow = start + u * l1;
         let (f, _, _) = self.search_direction(elbow, f, l2, r2, 0.0, None, &|d| pen_lower(u, d));
-        let now = total(self, &self.probe, current.0, current.1);
-        let new = total(self, &self.probe, u, f);
-        let typical =
-            median(&self.limb_history[c1.index()]) + median(&self.limb_history[c2.index()]);
-        (new > 1.3 * now.max(0.0) && new >= self.params.recover_fraction * typical)
-            .then_some((u, f))
+        (u, f)
     }
 
     fn push_limb(&mut self, cyl: Cylinder, score: f64) {
