@@ -1548,7 +1548,7 @@ impl Tracker {
             } else {
                 self.params.shifted_start_margin
             };
-            if best.is_none_or(|b| new > margin * b.0) {
+            if best.is_none_or(|b| new > b.0 + (margin - 1.0) * b.0.abs()) {
                 best = Some((new, k, u, f));
             }
         }
