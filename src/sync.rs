@@ -11,9 +11,9 @@
 //! clock: when a frame comes earlier than its counter allows (the host sees
 //! frames late, never early, so the anchor was late), when they disagree
 //! and the camera's own exposure timestamps side with the clock (a skipped
-//! trigger, confirmed by the camera's next frame: cameras that stamp frames
-//! with host time look the same in a host stall, and then their next frame
-//! is back on its counter), or when the two disagree by the same
+//! trigger, once the camera's next frame is off by as much: cameras that
+//! stamp frames with host time look the same in a host stall, and then the
+//! frame keeps its counter's pulse), or when the two disagree by the same
 //! amount on [`RESYNC_AFTER`] frames in a row, the camera is re-anchored on
 //! the clock and the resync counted; a single frame the host
 //! saw late keeps its counter's pulse. A camera that comes back after going
@@ -376,17 +376,20 @@ impl PulseBarrier {
             // counter means the host stalled; off by as much as the doubtful
             // frame was means the camera really skipped a trigger.
             let by_old_counter = p0 + f.frame_counter as i64 - c0 as i64;
-            // Any other follower leaves the doubtful frame's own timestamps
-            // to decide (a skip), as they would have without the wait.
-            let stalled = by_clock == by_old_counter;
-            if stalled {
+            // Any other follower (frames bunched up after a long stall) is
+            // no proof of a skip: the counter keeps the frame, and a skip
+            // that was real shows again on the frames after (the
+            // disagreement rule re-anchors then). A frame is never moved
+            // onto another pulse on doubtful evidence.
+            let skipped = by_clock - by_old_counter == d.by_clock - d.by_counter;
+            if !skipped {
                 tracing::debug!(
                     camera = ci,
                     pulse = d.by_counter,
                     "a frame exposed late in a host stall kept its counter's pulse"
                 );
             }
-            self.resolve_doubt(ci, stalled, clock, out);
+            self.resolve_doubt(ci, skipped, clock, out);
         }
         let cam = &mut self.cams[ci];
         let pulse = match cam.anchor {
@@ -466,19 +469,19 @@ impl PulseBarrier {
         }
     }
 
-    /// Places camera `ci`'s doubtful frame: on its counter's pulse after a
-    /// host stall, else on the clock's (a skipped trigger: re-anchored).
+    /// Places camera `ci`'s doubtful frame: on the clock's pulse when the
+    /// camera `skipped` a trigger (re-anchored), else on its counter's.
     fn resolve_doubt(
         &mut self,
         ci: usize,
-        stalled: bool,
+        skipped: bool,
         clock: &ClockView,
         out: &mut Vec<FrameSet>,
     ) {
         let Some(d) = self.cams[ci].doubt.take() else {
             return;
         };
-        let pulse = if stalled {
+        let pulse = if !skipped {
             d.by_counter
         } else {
             self.stats.resyncs += 1;
@@ -593,10 +596,12 @@ impl PulseBarrier {
         }
         self.release_held(Some(now_us), out);
         if let Some(clock) = self.clock {
-            // No next frame by the deadline: the doubtful frame's timestamps decide.
+            // No next frame by the deadline of the pulse after the doubtful
+            // one (where the next frame was due): the counter keeps it.
             for ci in 0..self.cams.len() {
                 let overdue = self.cams[ci].doubt.as_ref().is_some_and(|d| {
-                    now_us as f64 > clock.host_us_of(d.by_counter as f64) + self.s.deadline_us
+                    let next = d.by_counter.max(d.by_clock) + 1;
+                    now_us as f64 > clock.host_us_of(next as f64) + self.s.deadline_us
                 });
                 if overdue {
                     self.resolve_doubt(ci, false, &clock, out);

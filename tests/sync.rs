@@ -172,6 +172,67 @@ fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
 }
 
 #[test]
+fn frames_bunched_up_after_a_long_stall_are_never_misplaced() {
+    // As CI saw it: a stall of about three periods holds back pulses
+    // 129–131 on all 16 cameras (host-time stamps), which then arrive
+    // bunched 2 ms apart. The clock puts them all on pulse 132; their
+    // counters are right. Every frame lands on its own pulse or is counted
+    // late, never on another pulse, and nothing is re-anchored.
+    let start = 10_000_000u64;
+    let pool = FramePool::new(16 * 202, 1);
+    let mut b = PulseBarrier::new(
+        16,
+        BarrierSettings {
+            deadline_us: 120_000.0,
+            live_timeout_us: 500_000,
+            latency_us: vec![0.0; 16],
+        },
+    );
+    let clk = clock(1, start);
+    let mut out = Vec::new();
+    let mut pushed = 0u64;
+    for p in 1..=200u64 {
+        for c in 0..16u16 {
+            let on_time = start as f64 + p as f64 * PERIOD + 40.0 * c as f64;
+            let exposed = if (129..=131).contains(&p) {
+                start as f64 + 132.0 * PERIOD + 2_000.0 * (p - 129) as f64 + 40.0 * c as f64
+            } else {
+                on_time
+            };
+            let arrival = (exposed + 4_000.0) as u64;
+            b.poll(arrival, &mut out);
+            let f = frame_ts(&pool, c, 100 * c as u64 + p, arrival, exposed as i64);
+            b.push(f, &clk, &mut out);
+            pushed += 1;
+        }
+    }
+    b.poll(start + 201 * PERIOD as u64 + 200_000, &mut out);
+    b.flush(&mut out);
+    let mut placed = 0u64;
+    for fs in &out {
+        for f in fs.frames.iter().flatten() {
+            assert_eq!(
+                f.frame_counter - 100 * f.camera as u64,
+                fs.pulse,
+                "camera {} frame on the wrong pulse",
+                f.camera
+            );
+            placed += 1;
+        }
+    }
+    assert_eq!(
+        placed + b.stats.late_frames + b.stats.duplicate_frames,
+        pushed
+    );
+    assert_eq!(b.stats.resyncs, 0);
+    assert!(
+        out.iter()
+            .filter(|fs| fs.pulse > 140)
+            .all(|fs| fs.complete())
+    );
+}
+
+#[test]
 fn a_late_first_frame_lands_on_its_own_pulse() {
     // Camera 1's first frame after the start arrives 0.85 periods late: the
     // clock alone would put it on pulse 2. It is held until its second frame,
