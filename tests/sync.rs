@@ -122,15 +122,16 @@ fn every_frame_lands_on_its_pulse() {
     );
 }
 
-#[test]
-fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
-    // 16 cameras that stamp frames with host time (like Aravis's fake
-    // camera, or USB cameras): a 0.8-period host stall delays pulse 40's
-    // exposure on every camera at once, timestamps included, so the clock
-    // and the camera timestamps both say pulse 41. The next frames come on
-    // time and on their counters: nobody skipped a trigger.
-    let start = 10_000_000u64;
-    let pool = FramePool::new(16 * 62, 1);
+/// 16 cameras that stamp frames with host time (like Aravis's fake camera,
+/// or USB cameras), pulses 1..=`pulses`: camera `c`'s frame `p` (counter
+/// `100 c + p`) is exposed at `exposed(p, c)` host µs and arrives 4 ms later.
+/// Deadline 120 ms, as in the 16-camera recording test.
+fn host_stamped_16(
+    start: u64,
+    pulses: u64,
+    exposed: impl Fn(u64, u16) -> f64,
+) -> (Vec<FrameSet>, PulseBarrier) {
+    let pool = FramePool::new(16 * (pulses as usize + 2), 1);
     let mut b = PulseBarrier::new(
         16,
         BarrierSettings {
@@ -141,18 +142,31 @@ fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
     );
     let clk = clock(1, start);
     let mut out = Vec::new();
-    for p in 1..=60u64 {
+    for p in 1..=pulses {
         for c in 0..16u16 {
-            let stall = if p == 40 { 0.8 * PERIOD } else { 0.0 };
-            let exposed = start as f64 + p as f64 * PERIOD + stall + 40.0 * c as f64;
-            let arrival = (exposed + 4_000.0) as u64;
+            let t = exposed(p, c);
+            let arrival = (t + 4_000.0) as u64;
             b.poll(arrival, &mut out);
-            let f = frame_ts(&pool, c, 100 * c as u64 + p, arrival, exposed as i64);
+            let f = frame_ts(&pool, c, 100 * c as u64 + p, arrival, t as i64);
             b.push(f, &clk, &mut out);
         }
     }
-    b.poll(start + 61 * PERIOD as u64 + 200_000, &mut out);
+    b.poll(start + (pulses + 1) * PERIOD as u64 + 200_000, &mut out);
     b.flush(&mut out);
+    (out, b)
+}
+
+#[test]
+fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
+    // A 0.8-period host stall delays pulse 40's exposure on every camera at
+    // once, timestamps included, so the clock and the camera timestamps both
+    // say pulse 41. The next frames come on time and on their counters:
+    // nobody skipped a trigger.
+    let start = 10_000_000u64;
+    let (out, b) = host_stamped_16(start, 60, |p, c| {
+        let stall = if p == 40 { 0.8 * PERIOD } else { 0.0 };
+        start as f64 + p as f64 * PERIOD + stall + 40.0 * c as f64
+    });
     assert_eq!(out.len(), 60);
     for (i, fs) in out.iter().enumerate() {
         assert_eq!(fs.pulse, i as u64 + 1);
@@ -174,40 +188,19 @@ fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
 #[test]
 fn frames_bunched_up_after_a_long_stall_are_never_misplaced() {
     // As CI saw it: a stall of about three periods holds back pulses
-    // 129–131 on all 16 cameras (host-time stamps), which then arrive
-    // bunched 2 ms apart. The clock puts them all on pulse 132; their
-    // counters are right. Every frame lands on its own pulse or is counted
-    // late, never on another pulse, and nothing is re-anchored.
+    // 129–131 on all 16 cameras, which then arrive bunched 2 ms apart. The
+    // clock puts them all on pulse 132; their counters are right. Every
+    // frame lands on its own pulse or is counted late, never on another
+    // pulse, and nothing is re-anchored.
     let start = 10_000_000u64;
-    let pool = FramePool::new(16 * 202, 1);
-    let mut b = PulseBarrier::new(
-        16,
-        BarrierSettings {
-            deadline_us: 120_000.0,
-            live_timeout_us: 500_000,
-            latency_us: vec![0.0; 16],
-        },
-    );
-    let clk = clock(1, start);
-    let mut out = Vec::new();
-    let mut pushed = 0u64;
-    for p in 1..=200u64 {
-        for c in 0..16u16 {
-            let on_time = start as f64 + p as f64 * PERIOD + 40.0 * c as f64;
-            let exposed = if (129..=131).contains(&p) {
-                start as f64 + 132.0 * PERIOD + 2_000.0 * (p - 129) as f64 + 40.0 * c as f64
-            } else {
-                on_time
-            };
-            let arrival = (exposed + 4_000.0) as u64;
-            b.poll(arrival, &mut out);
-            let f = frame_ts(&pool, c, 100 * c as u64 + p, arrival, exposed as i64);
-            b.push(f, &clk, &mut out);
-            pushed += 1;
-        }
-    }
-    b.poll(start + 201 * PERIOD as u64 + 200_000, &mut out);
-    b.flush(&mut out);
+    let (out, b) = host_stamped_16(start, 200, |p, c| {
+        let at = if (129..=131).contains(&p) {
+            132.0 * PERIOD + 2_000.0 * (p - 129) as f64
+        } else {
+            p as f64 * PERIOD
+        };
+        start as f64 + at + 40.0 * c as f64
+    });
     let mut placed = 0u64;
     for fs in &out {
         for f in fs.frames.iter().flatten() {
@@ -222,7 +215,7 @@ fn frames_bunched_up_after_a_long_stall_are_never_misplaced() {
     }
     assert_eq!(
         placed + b.stats.late_frames + b.stats.duplicate_frames,
-        pushed
+        16 * 200
     );
     assert_eq!(b.stats.resyncs, 0);
     assert!(
