@@ -222,6 +222,12 @@ impl Silhouette {
         self.dirty_rows = Some((v0, v1));
     }
 
+    /// The mask as bits (`words` u64 per row, low bit first) and `words`.
+    #[inline]
+    pub fn bit_rows(&self) -> (&[u64], usize) {
+        (&self.bits, self.words)
+    }
+
     /// The bits of row `v` from `u0` to `u1` (inclusive, `u1 - u0 < 64`), low bit first.
     #[inline]
     fn row_bits(&self, v: usize, u0: usize, u1: usize) -> u64 {

@@ -19,10 +19,12 @@
 pub mod ply;
 pub mod projection;
 pub mod reference;
+pub mod tiles;
 
 use crate::silhouette::{Coverage, Silhouette};
 use glam::{DVec3, Vec3};
 use projection::{CamProjector, F32_SLACK_PX};
+use tiles::TileMask;
 use voxcap_core::config::Volume;
 use voxcap_core::geometry::Camera;
 
@@ -111,6 +113,18 @@ struct LocalCube {
     any: bool,
 }
 
+impl LocalCube {
+    /// Clears the rows on the cube's first voxel of this carve.
+    #[inline]
+    fn ready(&mut self, t: usize) {
+        if !self.any {
+            self.rows.clear();
+            self.rows.resize(t * t, 0);
+            self.any = true;
+        }
+    }
+}
+
 /// The carver for one rig and volume.
 pub struct Carver {
     pub grid: Grid,
@@ -120,6 +134,12 @@ pub struct Carver {
     tolerate: u32,
     rule: CarveRule,
     top_cells: Vec<[usize; 3]>,
+    /// Per top cell and camera: footprint radius and Jacobian bound.
+    bounds: CellBounds,
+    /// Per camera, the dilated silhouette of each footprint radius it needs.
+    masks: Vec<Vec<TileMask>>,
+    /// Per camera, the radii (bit `r`) some top cell needs.
+    needed: Vec<u64>,
     cubes: Vec<LocalCube>,
 }
 
@@ -144,6 +164,10 @@ pub struct Hull {
     /// Block index over the bitset box: `BLOCK`³ voxels per block, CSR offsets.
     block_dims: [usize; 3],
     block_start: Vec<u32>,
+    /// Scratch of the surface extraction: rows (`z · ny + y`) holding surface
+    /// voxels, and the next free slot of each block.
+    surface_rows: Vec<u32>,
+    fill: Vec<u32>,
 }
 
 /// Edge of a block of the spatial index, voxels.
@@ -236,6 +260,38 @@ impl Carver {
                 }
             }
         }
+        let n = projectors.len();
+        let mut bounds = CellBounds {
+            radius: Vec::with_capacity(top_cells.len() * n),
+            lip: Vec::with_capacity(top_cells.len() * n),
+        };
+        let mut needed = vec![0u64; n];
+        for at in &top_cells {
+            let (radius, lip) = cell_bounds(&grid, &projectors, t, rule, *at);
+            for (c, r) in radius[..n].iter().enumerate() {
+                if *r != UNBOUNDED {
+                    needed[c] |= 1 << r;
+                }
+            }
+            bounds.radius.extend_from_slice(&radius[..n]);
+            bounds.lip.extend_from_slice(&lip[..n]);
+        }
+        let masks = projectors
+            .iter()
+            .zip(&needed)
+            .map(|(p, need)| {
+                let top = 64 - need.leading_zeros() as usize;
+                (0..top)
+                    .map(|r| {
+                        if need & (1 << r) != 0 {
+                            TileMask::new(p.width as usize, p.height as usize, r)
+                        } else {
+                            TileMask::default()
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
         Ok(Self {
             grid,
             projectors,
@@ -244,6 +300,9 @@ impl Carver {
             tolerate: tolerate_misses,
             rule,
             top_cells,
+            bounds,
+            masks,
+            needed,
             cubes: Vec::new(),
         })
     }
@@ -325,25 +384,42 @@ impl Carver {
             self.cubes
                 .resize(self.top_cells.len(), LocalCube::default());
         }
-        let ctx = Ctx::new(
-            &self.grid,
-            &self.projectors,
+        let needed = &self.needed;
+        let dilate = |(c, masks): (usize, &mut Vec<TileMask>)| {
+            if let Some(s) = sils[c] {
+                for (r, m) in masks.iter_mut().enumerate() {
+                    if needed[c] & (1 << r) != 0 {
+                        m.build(s);
+                    }
+                }
+            }
+        };
+        if parallel {
+            self.masks.par_iter_mut().enumerate().for_each(dilate);
+        } else {
+            self.masks.iter_mut().enumerate().for_each(dilate);
+        }
+        let ctx = Ctx {
+            grid: &self.grid,
+            proj: &self.projectors,
             sils,
-            self.tolerate,
+            k: self.tolerate,
             t,
-            self.rule,
-        );
+            bounds: &self.bounds,
+            masks: &self.masks,
+        };
         let cells = &self.top_cells;
-        let work = |(cell, cube): (&[usize; 3], &mut LocalCube)| -> CarveStats {
+        let work = |(idx, (cell, cube)): (usize, (&[usize; 3], &mut LocalCube))| -> CarveStats {
             cube.any = false;
             let mut stats = CarveStats::default();
-            ctx.top_cell(*cell, cams, cube, &mut stats);
+            ctx.top_cell(idx, *cell, cams, cube, &mut stats);
             stats
         };
         let stats: CarveStats = if parallel {
             cells
                 .par_iter()
                 .zip(self.cubes.par_iter_mut())
+                .enumerate()
                 .map(work)
                 .reduce(CarveStats::default, |mut a, b| {
                     a += b;
@@ -351,7 +427,7 @@ impl Carver {
                 })
         } else {
             let mut s = CarveStats::default();
-            for pair in cells.iter().zip(self.cubes.iter_mut()) {
+            for pair in cells.iter().zip(self.cubes.iter_mut()).enumerate() {
                 s += work(pair);
             }
             s
@@ -362,24 +438,63 @@ impl Carver {
     }
 }
 
-pub(crate) struct Ctx<'a> {
+/// A radius entry for a camera that cannot bound the voxels of a top cell
+/// (too close, or beyond its lens model): it does not carve there.
+pub(crate) const UNBOUNDED: u8 = u8::MAX;
+
+/// The largest footprint radius the carver dilates by, pixels. A camera whose
+/// voxel footprints are wider in some top cell (one within a few hundred mm
+/// of the volume) does not carve that cell.
+pub const MAX_RADIUS_PX: f32 = 31.0;
+
+/// Per top cell and camera (cells in the carver's order, `cameras` entries
+/// each): the footprint radius in whole pixels and the Jacobian bound.
+struct CellBounds {
+    radius: Vec<u8>,
+    lip: Vec<f32>,
+}
+
+/// The footprint radius `R` of a top cell in each camera and its distortion
+/// Jacobian bound. A camera keeps a voxel of the cell when some foreground
+/// pixel lies in the `(2R + 1)²` box around the pixel of its centre: `R` is
+/// the cube's footprint radius plus the rule's margin, in pixels, rounded to
+/// the nearest whole pixel (a pixel whose centre lies within the radius of
+/// the projected centre is in the box). The centre rule has `R = 0`.
+pub(crate) fn cell_bounds(
+    grid: &Grid,
+    proj: &[CamProjector],
+    t: usize,
+    rule: CarveRule,
+    at: [usize; 3],
+) -> ([u8; 64], [f32; 64]) {
+    let (cube_half, margin) = match rule {
+        CarveRule::Centre => (0.0, 0.0),
+        CarveRule::Footprint { margin_px } => {
+            (grid.voxel_mm * 3f64.sqrt() * 0.5, margin_px.max(0.0))
+        }
+    };
+    let (c, h) = top_cell_box(grid, t, at);
+    let mut radius = [UNBOUNDED; 64];
+    let mut lip = [1.0f32; 64];
+    for (cam, p) in proj.iter().enumerate() {
+        let (kpx, l) = p.top_bounds(c, h, cube_half);
+        let r = (kpx + margin + 0.5 + F32_SLACK_PX).floor();
+        if r.is_finite() && l.is_finite() && r <= MAX_RADIUS_PX {
+            radius[cam] = r as u8;
+            lip[cam] = l;
+        }
+    }
+    (radius, lip)
+}
+
+struct Ctx<'a> {
     grid: &'a Grid,
     proj: &'a [CamProjector],
     sils: &'a [Option<&'a Silhouette>],
     k: u32,
     t: usize,
-    /// Half-diagonal of a voxel cube (0 for the centre rule), mm.
-    cube_half: f64,
-    /// Added to every voxel's footprint radius, pixels.
-    margin: f32,
-}
-
-/// Per-camera bounds that hold throughout a top cell.
-struct Bounds {
-    /// Leaf footprint radius, pixels.
-    kpx: [f32; 64],
-    /// Distortion Jacobian bound.
-    lip: [f32; 64],
+    bounds: &'a CellBounds,
+    masks: &'a [Vec<TileMask>],
 }
 
 /// The voxel-centre box of the top cell at `at`, clipped to the grid: its centre and half-diagonal.
@@ -395,175 +510,75 @@ pub(crate) fn top_cell_box(grid: &Grid, t: usize, at: [usize; 3]) -> (DVec3, f64
     ((lo + hi) * 0.5, (hi - lo).length() * 0.5)
 }
 
-/// Voxel rectangles of camera `cam` for the eight voxels of the 2-aligned
-/// block at `base`; the shared leaf computation of both carvers.
+/// The centre pixels of camera `proj` for the eight voxels of the 2-aligned
+/// block at `base` (`pu`, `pv`, and `ok` for the lanes it can project); the
+/// shared leaf computation of both carvers.
 #[inline]
 pub(crate) fn leaf_rects(
     grid: &Grid,
     proj: &CamProjector,
     base: [usize; 3],
-    footprint_px: f32,
-) -> projection::Rects8 {
+) -> projection::Centres8 {
     let sib = proj.siblings(grid.centre(base[0], base[1], base[2]), 1, grid.voxel_mm);
-    // Leaves have no extent beyond their footprint: no Jacobian term.
-    proj.rects8(&sib, 0.0, footprint_px, 0.0, 0, 1.0)
+    proj.centres8(&sib)
 }
 
-/// Whether a leaf rectangle keeps its voxel: under the footprint rule some
-/// foreground pixel in it, under the centre rule its (single) pixel.
-/// `p` is the pixel of the voxel centre (inside the rectangle).
+/// Which of eight sibling voxels a camera keeps (bit i for lane i): those
+/// whose centre pixel is set in the dilated mask, lies outside the image, or
+/// cannot be projected.
 #[inline]
-pub(crate) fn leaf_keeps(sil: &Silhouette, r: Option<[i32; 4]>) -> bool {
-    let Some([u0, u1, v0, v1]) = r else {
-        return true;
-    };
-    sil.any(u0 as i64, u1 as i64, v0 as i64, v1 as i64)
-}
-
-/// `COLS[a][b]`: columns a..=b of a 4 × 4 nibble window, in every row.
-const fn cols_table() -> [[u16; 4]; 4] {
-    let mut t = [[0u16; 4]; 4];
-    let mut a = 0;
-    while a < 4 {
-        let mut b = a;
-        while b < 4 {
-            let nib = ((1u16 << (b + 1)) - 1) & !((1u16 << a) - 1);
-            t[a][b] = nib * 0x1111;
-            b += 1;
-        }
-        a += 1;
-    }
-    t
-}
-
-/// `ROWS[a][b]`: rows a..=b of a 4 × 4 nibble window.
-const fn rows_table() -> [[u16; 4]; 4] {
-    let mut t = [[0u16; 4]; 4];
-    let mut a = 0;
-    while a < 4 {
-        let mut b = a;
-        while b < 4 {
-            let mut m = 0u16;
-            let mut r = a;
-            while r <= b {
-                m |= 0xF << (4 * r);
-                r += 1;
-            }
-            t[a][b] = m;
-            b += 1;
-        }
-        a += 1;
-    }
-    t
-}
-
-const COLS: [[u16; 4]; 4] = cols_table();
-const ROWS: [[u16; 4]; 4] = rows_table();
-
-/// Which of eight sibling voxels a camera keeps (bit i for lane i), for the
-/// lanes in `alive`: the same predicate as [`leaf_keeps`], answered from one
-/// 4 × 4 window of the mask when the eight rectangles fit in it.
-#[inline]
-fn leaf_batch(sil: &Silhouette, r: &projection::Rects8, alive: u8) -> u8 {
-    let lanes = alive & r.ok;
-    let mut keep = alive & !r.ok; // cameras that cannot bound a voxel do not carve it
-    if lanes == 0 {
-        return keep;
-    }
-    let (mut u0, mut u1, mut v0, mut v1) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
+fn leaf_batch(mask: &TileMask, r: &projection::Centres8, w: i32, h: i32) -> u8 {
+    let mut keep = !r.ok;
     for i in 0..8 {
-        if lanes & (1 << i) != 0 {
-            u0 = u0.min(r.u0[i]);
-            u1 = u1.max(r.u1[i]);
-            v0 = v0.min(r.v0[i]);
-            v1 = v1.max(r.v1[i]);
-        }
-    }
-    let fits = u1 - u0 < 4
-        && v1 - v0 < 4
-        && u0 >= 0
-        && v0 >= 0
-        && u0 + 3 < sil.width as i32
-        && v0 + 3 < sil.height as i32;
-    if !fits {
-        for i in 0..8 {
-            if lanes & (1 << i) != 0 && leaf_keeps(sil, r.get(i)) {
-                keep |= 1 << i;
-            }
-        }
-        return keep;
-    }
-    let win = sil.window4(u0 as usize, v0 as usize);
-    if win == 0 {
-        return keep;
-    }
-    for i in 0..8 {
-        let m = COLS[(r.u0[i] - u0) as usize & 3][(r.u1[i] - u0) as usize & 3]
-            & ROWS[(r.v0[i] - v0) as usize & 3][(r.v1[i] - v0) as usize & 3];
-        keep |= (((win & m) != 0) as u8 & (lanes >> i) & 1) << i;
+        let (u, v) = (r.pu[i], r.pv[i]);
+        let inside = u >= 0 && v >= 0 && u < w && v < h;
+        let (u, v) = if inside {
+            (u as usize, v as usize)
+        } else {
+            (0, 0)
+        };
+        keep |= ((!inside | mask.pixel(u, v)) as u8) << i;
     }
     keep
 }
 
 impl<'a> Ctx<'a> {
-    pub(crate) fn new(
-        grid: &'a Grid,
-        proj: &'a [CamProjector],
-        sils: &'a [Option<&'a Silhouette>],
-        k: u32,
-        t: usize,
-        rule: CarveRule,
-    ) -> Self {
-        let (cube_half, margin) = match rule {
-            CarveRule::Centre => (0.0, 0.0),
-            CarveRule::Footprint { margin_px } => {
-                (grid.voxel_mm * 3f64.sqrt() * 0.5, margin_px.max(0.0))
-            }
-        };
-        Self {
-            grid,
-            proj,
-            sils,
-            k,
-            t,
-            cube_half,
-            margin,
-        }
-    }
-
-    /// Per camera, the leaf footprint radius (pixels) inside a top cell
-    /// (what the dense reference needs; the carver computes them lazily).
-    pub(crate) fn footprints(&self, at: [usize; 3]) -> [f32; 64] {
-        let mut out = [0f32; 64];
-        let (c, h) = top_cell_box(self.grid, self.t, at);
-        for (o, p) in out.iter_mut().zip(self.proj) {
-            *o = p.top_bounds(c, h, self.cube_half).0 + self.margin;
-        }
-        out
-    }
-
-    fn top_cell(&self, at: [usize; 3], cams: u64, cube: &mut LocalCube, stats: &mut CarveStats) {
+    fn top_cell(
+        &self,
+        idx: usize,
+        at: [usize; 3],
+        cams: u64,
+        cube: &mut LocalCube,
+        stats: &mut CarveStats,
+    ) {
         let t = self.t;
+        let n = self.proj.len();
+        let radius = &self.bounds.radius[idx * n..(idx + 1) * n];
+        let lip = &self.bounds.lip[idx * n..(idx + 1) * n];
         let (centre, half) = top_cell_box(self.grid, t, at);
-        let mut bounds = Bounds {
-            kpx: [0.0; 64],
-            lip: [1.0; 64],
-        };
+        // A camera that cannot bound this cell's voxels does not carve them.
+        let mut cams = cams;
+        for (c, r) in radius.iter().enumerate() {
+            if *r == UNBOUNDED {
+                cams &= !(1 << c);
+            }
+        }
         let mut unresolved = cams;
         let mut misses = 0;
         let mut order = cams;
         stats.cells_tested += 1;
+        let slack = F32_SLACK_PX as f64;
         while order != 0 {
             let cam = order.trailing_zeros() as usize;
             order &= order - 1;
-            let (kpx, lip) = self.proj[cam].top_bounds(centre, half, self.cube_half);
-            let kpx = kpx + self.margin;
-            bounds.kpx[cam] = kpx;
-            bounds.lip[cam] = lip;
-            let slack = F32_SLACK_PX as f64;
-            let Some(([u0, u1, v0, v1], [a0, a1, b0, b1])) =
-                self.proj[cam].rect_pair(centre, half, kpx as f64 + 2.0 * slack, 2.0 * slack)
-            else {
+            // Inner: the voxel centres' pixels; outer: that grown by the
+            // footprint radius, which holds every pixel that could keep one.
+            let Some(([u0, u1, v0, v1], [a0, a1, b0, b1])) = self.proj[cam].rect_pair(
+                centre,
+                half,
+                radius[cam] as f64 + 2.0 * slack,
+                2.0 * slack,
+            ) else {
                 continue;
             };
             stats.rect_tests += 1;
@@ -589,13 +604,117 @@ impl<'a> Ctx<'a> {
             return;
         }
         let mut hint = unresolved.trailing_zeros() as usize;
-        self.children(
-            at, at, t, unresolved, misses, &bounds, cube, &mut hint, stats,
-        );
+        let cell = TopCell { radius, lip };
+        self.descend(at, at, t, unresolved, misses, &cell, cube, &mut hint, stats);
     }
 
-    /// Classifies the eight children of the partial cell at `at` (edge `s`)
-    /// in every camera still unresolved, eight at a time, and recurses.
+    /// Recurses into a partial cell of edge `s` at `at`: [`Self::leaves`]
+    /// for the last level, [`Self::children`] above it.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn descend(
+        &self,
+        top: [usize; 3],
+        at: [usize; 3],
+        s: usize,
+        unresolved: u64,
+        misses: u32,
+        cell: &TopCell,
+        cube: &mut LocalCube,
+        hint: &mut usize,
+        stats: &mut CarveStats,
+    ) {
+        if s == 2 {
+            self.leaves(top, at, unresolved, misses, cell, cube, hint, stats);
+        } else {
+            self.children(top, at, s, unresolved, misses, cell, cube, hint, stats);
+        }
+    }
+
+    /// The eight voxels of the partial 2 × 2 × 2 cell at `at`: each
+    /// unresolved camera tests their centre pixels in its dilated mask,
+    /// and the survivors are set.
+    #[allow(clippy::too_many_arguments)]
+    fn leaves(
+        &self,
+        top: [usize; 3],
+        at: [usize; 3],
+        unresolved: u64,
+        misses: u32,
+        cell: &TopCell,
+        cube: &mut LocalCube,
+        hint: &mut usize,
+        stats: &mut CarveStats,
+    ) {
+        // Lanes are x | y << 1 | z << 2; clip the ones beyond the grid.
+        let d = self.grid.dims;
+        let mut alive = 0xFFu8;
+        if at[0] + 1 >= d[0] {
+            alive &= 0x55;
+        }
+        if at[1] + 1 >= d[1] {
+            alive &= 0x33;
+        }
+        if at[2] + 1 >= d[2] {
+            alive &= 0x0F;
+        }
+        let mut miss = [misses; 8];
+        let mut order = unresolved;
+        let mut next = (order & (1 << *hint) != 0).then_some(*hint);
+        while order != 0 && alive != 0 {
+            let cam = next
+                .take()
+                .unwrap_or_else(|| order.trailing_zeros() as usize);
+            order &= !(1 << cam);
+            let sil = self.sils[cam].expect("present");
+            let mask = &self.masks[cam][cell.radius[cam] as usize];
+            stats.point_tests += alive.count_ones() as u64;
+            let px = leaf_rects(self.grid, &self.proj[cam], at);
+            let killed = alive & !leaf_batch(mask, &px, sil.width as i32, sil.height as i32);
+            if killed != 0 {
+                *hint = cam;
+                alive &= !self.count_misses(killed, &mut miss);
+            }
+        }
+        stats.cells_tested += alive.count_ones() as u64;
+        if alive == 0 {
+            return;
+        }
+        let t = self.t;
+        cube.ready(t);
+        let x0 = at[0] - top[0];
+        for (yz, row) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            let pair = (alive >> (2 * yz + 4 * row)) & 3;
+            if pair != 0 {
+                let r = (at[2] + row - top[2]) * t + (at[1] + yz - top[1]);
+                cube.rows[r] |= (pair as u64) << x0;
+            }
+        }
+    }
+
+    /// Counts a camera's misses on the lanes it `rejected`; the lanes that
+    /// now miss more than `k` cameras are returned (dead).
+    #[inline]
+    fn count_misses(&self, rejected: u8, miss: &mut [u32; 8]) -> u8 {
+        if self.k == 0 {
+            return rejected;
+        }
+        let mut dead = 0u8;
+        let mut lanes = rejected;
+        while lanes != 0 {
+            let i = lanes.trailing_zeros() as usize;
+            lanes &= lanes - 1;
+            miss[i] += 1;
+            if miss[i] > self.k {
+                dead |= 1 << i;
+            }
+        }
+        dead
+    }
+
+    /// Classifies the eight children of the partial cell at `at` (edge
+    /// `s ≥ 4`) in every camera still unresolved, eight at a time, and
+    /// recurses.
     #[allow(clippy::too_many_arguments)]
     fn children(
         &self,
@@ -604,12 +723,11 @@ impl<'a> Ctx<'a> {
         s: usize,
         unresolved: u64,
         misses: u32,
-        bounds: &Bounds,
+        cell: &TopCell,
         cube: &mut LocalCube,
         hint: &mut usize,
         stats: &mut CarveStats,
     ) {
-        let kpx = &bounds.kpx;
         let h = s / 2;
         let d = self.grid.dims;
         let mut alive = 0u8;
@@ -621,88 +739,54 @@ impl<'a> Ctx<'a> {
         }
         let mut unres = [unresolved; 8];
         let mut miss = [misses; 8];
-        let leaf = h == 1;
         let v = self.grid.voxel_mm;
         let off = (h as f64 - 1.0) * 0.5 * v;
         let first = self.grid.centre(at[0], at[1], at[2]) + DVec3::splat(off);
         let half = ((h as f64 - 1.0) * v * 3f64.sqrt() * 0.5) as f32;
         let mut order = unresolved;
-        let mut next = if order & (1 << *hint) != 0 {
-            Some(*hint)
-        } else {
-            None
-        };
+        let mut next = (order & (1 << *hint) != 0).then_some(*hint);
         while order != 0 && alive != 0 {
             let cam = next
                 .take()
                 .unwrap_or_else(|| order.trailing_zeros() as usize);
             order &= !(1 << cam);
             let sil = self.sils[cam].expect("present");
-            let rects = if leaf {
-                stats.point_tests += alive.count_ones() as u64;
-                leaf_rects(self.grid, &self.proj[cam], at, kpx[cam])
-            } else {
-                stats.rect_tests += alive.count_ones() as u64;
-                let sib = self.proj[cam].siblings(first, h, v);
-                // Cells get a second slack so they contain their voxels' rectangles.
-                // A camera rejects a cell when the outer rectangle (voxel footprints
-                // included) is empty, and accepts it when the inner one (the voxel
-                // centres' pixels) is all foreground.
-                self.proj[cam].rects8(
-                    &sib,
-                    half,
-                    kpx[cam] + F32_SLACK_PX,
-                    2.0 * F32_SLACK_PX,
-                    0,
-                    bounds.lip[cam],
-                )
-            };
+            let r = cell.radius[cam] as i32;
+            let mask = &self.masks[cam][r as usize];
             let bit = 1u64 << cam;
-            if leaf {
-                let keep = leaf_batch(sil, &rects, alive);
-                let mut lanes = alive;
-                while lanes != 0 {
-                    let i = lanes.trailing_zeros() as usize;
-                    lanes &= lanes - 1;
-                    unres[i] &= !bit;
-                    if keep & (1 << i) == 0 {
-                        miss[i] += 1;
-                        if miss[i] > self.k {
-                            alive &= !(1 << i);
-                            *hint = cam;
-                        }
-                    }
-                }
-                continue;
-            }
-            let mut lanes = alive;
+            stats.rect_tests += alive.count_ones() as u64;
+            let sib = self.proj[cam].siblings(first, h, v);
+            // Each child's rectangle holds its voxel centres' pixels (a
+            // second slack covers the leaves' own f32 rounding). The camera
+            // rejects a child when no pixel of it is set in the dilated
+            // mask, and accepts it when every one is.
+            let rects = self.proj[cam].rects8(&sib, half, 2.0 * F32_SLACK_PX, cell.lip[cam]);
+            let (mut rejected, mut accepted) = (0u8, 0u8);
+            let mut lanes = alive & rects.ok;
             while lanes != 0 {
                 let i = lanes.trailing_zeros() as usize;
                 lanes &= lanes - 1;
-                let out = {
-                    let Some([u0, u1, v0, v1]) = rects.get(i) else {
-                        continue;
-                    };
-                    if !sil.any(u0 as i64, u1 as i64, v0 as i64, v1 as i64) {
-                        unres[i] &= !bit;
-                        true
-                    } else {
-                        let [a0, a1, b0, b1] = rects.inner(i);
-                        if sil.coverage(a0 as i64, a1 as i64, b0 as i64, b1 as i64)
-                            == Coverage::Full
-                        {
-                            unres[i] &= !bit;
-                        }
-                        false
-                    }
-                };
-                if out {
-                    miss[i] += 1;
-                    if miss[i] > self.k {
-                        alive &= !(1 << i);
-                        *hint = cam;
-                    }
-                }
+                let [a0, a1, b0, b1] = rects.get(i);
+                let (any, all) = mask.query(a0, a1, b0, b1).unwrap_or_else(|| {
+                    let (a0, a1, b0, b1) = (a0 as i64, a1 as i64, b0 as i64, b1 as i64);
+                    let r = r as i64;
+                    (
+                        sil.any(a0 - r, a1 + r, b0 - r, b1 + r),
+                        sil.coverage(a0, a1, b0, b1) == Coverage::Full,
+                    )
+                });
+                rejected |= (!any as u8) << i;
+                accepted |= ((any & all) as u8) << i;
+            }
+            let mut done = rejected | accepted;
+            while done != 0 {
+                let i = done.trailing_zeros() as usize;
+                done &= done - 1;
+                unres[i] &= !bit;
+            }
+            if rejected != 0 {
+                *hint = cam;
+                alive &= !self.count_misses(rejected, &mut miss);
             }
         }
         stats.cells_tested += alive.count_ones() as u64;
@@ -711,7 +795,7 @@ impl<'a> Ctx<'a> {
             alive &= alive - 1;
             let b = projection::CHILD_OFFSETS[i];
             let c = [at[0] + b[0] * h, at[1] + b[1] * h, at[2] + b[2] * h];
-            if unres[i] == 0 || leaf {
+            if unres[i] == 0 {
                 let end = [
                     (c[0] + h).min(d[0]),
                     (c[1] + h).min(d[1]),
@@ -719,18 +803,14 @@ impl<'a> Ctx<'a> {
                 ];
                 self.set(top, c, end, cube);
             } else {
-                self.children(top, c, h, unres[i], miss[i], bounds, cube, hint, stats);
+                self.descend(top, c, h, unres[i], miss[i], cell, cube, hint, stats);
             }
         }
     }
 
     fn set(&self, top: [usize; 3], at: [usize; 3], end: [usize; 3], cube: &mut LocalCube) {
         let t = self.t;
-        if !cube.any {
-            cube.rows.clear();
-            cube.rows.resize(t * t, 0);
-            cube.any = true;
-        }
+        cube.ready(t);
         let x0 = at[0] - top[0];
         let x1 = end[0] - top[0];
         let bits = if x1 - x0 == 64 {
@@ -744,6 +824,12 @@ impl<'a> Ctx<'a> {
             }
         }
     }
+}
+
+/// The per-camera bounds of the top cell being carved.
+struct TopCell<'a> {
+    radius: &'a [u8],
+    lip: &'a [f32],
 }
 
 impl Hull {
@@ -798,46 +884,61 @@ impl Hull {
                 }
             }
         }
-        self.occupied = self.occ.iter().map(|w| w.count_ones() as u64).sum();
         self.extract_surface(grid);
     }
 
+    /// Marks the surface (occupied with an empty 6-neighbour), counts the
+    /// occupied voxels and sorts the surface voxels into the block index.
+    /// Rows without occupied voxels (most of the box) are skipped.
     fn extract_surface(&mut self, grid: &Grid) {
         let w = self.words;
         let (ny, nz) = (self.ny, self.nz);
         self.surf.clear();
         self.surf.resize(self.occ.len(), 0);
-        let zero = vec![0u64; w];
+        self.surface_rows.clear();
         let occ = &self.occ;
-        let row = |y: isize, z: isize| -> &[u64] {
-            if y < 0 || z < 0 || y as usize >= ny || z as usize >= nz {
-                return &zero;
+        let mut occupied = 0u64;
+        let at = |y: usize, z: usize, dy: isize, dz: isize, x: usize| -> u64 {
+            let (yy, zz) = (y as isize + dy, z as isize + dz);
+            if yy < 0 || zz < 0 || yy as usize >= ny || zz as usize >= nz {
+                return 0;
             }
-            let r = (z as usize * ny + y as usize) * w;
-            &occ[r..r + w]
+            occ[(zz as usize * ny + yy as usize) * w + x]
         };
-        for z in 0..nz as isize {
-            for y in 0..ny as isize {
-                let me = row(y, z);
-                let ym = row(y - 1, z);
-                let yp = row(y + 1, z);
-                let zm = row(y, z - 1);
-                let zp = row(y, z + 1);
-                let base = (z as usize * ny + y as usize) * w;
+        for z in 0..nz {
+            for y in 0..ny {
+                let r = z * ny + y;
+                let me = &occ[r * w..(r + 1) * w];
+                if me.iter().all(|m| *m == 0) {
+                    continue;
+                }
+                let mut any = 0u64;
                 for x in 0..w {
                     let m = me[x];
                     if m == 0 {
                         continue;
                     }
+                    occupied += m.count_ones() as u64;
                     let prev = if x > 0 { me[x - 1] } else { 0 };
                     let next = if x + 1 < w { me[x + 1] } else { 0 };
                     let left = (m << 1) | (prev >> 63);
                     let right = (m >> 1) | (next << 63);
-                    let interior = left & right & ym[x] & yp[x] & zm[x] & zp[x];
-                    self.surf[base + x] = m & !interior;
+                    let interior = left
+                        & right
+                        & at(y, z, -1, 0, x)
+                        & at(y, z, 1, 0, x)
+                        & at(y, z, 0, -1, x)
+                        & at(y, z, 0, 1, x);
+                    let s = m & !interior;
+                    self.surf[r * w + x] = s;
+                    any |= s;
+                }
+                if any != 0 {
+                    self.surface_rows.push(r as u32);
                 }
             }
         }
+        self.occupied = occupied;
         // Block index: count per block, prefix sums, then place points.
         let bd = [
             (w * 64).div_ceil(BLOCK),
@@ -850,16 +951,15 @@ impl Hull {
         self.block_start.resize(nb + 1, 0);
         let block_of =
             |x: usize, y: usize, z: usize| ((z / BLOCK) * bd[1] + y / BLOCK) * bd[0] + x / BLOCK;
-        for z in 0..self.nz {
-            for y in 0..self.ny {
-                let base = (z * self.ny + y) * w;
-                for xw in 0..w {
-                    let mut bits = self.surf[base + xw];
-                    while bits != 0 {
-                        let b = bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        self.block_start[block_of(xw * 64 + b, y, z) + 1] += 1;
-                    }
+        for &r in &self.surface_rows {
+            let r = r as usize;
+            let (y, z) = (r % ny, r / ny);
+            for xw in 0..w {
+                let mut bits = self.surf[r * w + xw];
+                while bits != 0 {
+                    let b = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    self.block_start[block_of(xw * 64 + b, y, z) + 1] += 1;
                 }
             }
         }
@@ -869,23 +969,23 @@ impl Hull {
         let total = self.block_start[nb] as usize;
         self.surface_mm.resize(total, Vec3::ZERO);
         self.surface_idx.resize(total, [0; 3]);
-        let mut fill = self.block_start.clone();
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.block_start);
         let o = self.origin;
-        for z in 0..self.nz {
-            for y in 0..self.ny {
-                let base = (z * self.ny + y) * w;
-                for xw in 0..w {
-                    let mut bits = self.surf[base + xw];
-                    while bits != 0 {
-                        let b = bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        let x = xw * 64 + b;
-                        let slot = &mut fill[block_of(x, y, z)];
-                        let (gi, gj, gk) = (o[0] + x, o[1] + y, o[2] + z);
-                        self.surface_idx[*slot as usize] = [gi as u16, gj as u16, gk as u16];
-                        self.surface_mm[*slot as usize] = grid.centre(gi, gj, gk).as_vec3();
-                        *slot += 1;
-                    }
+        for &r in &self.surface_rows {
+            let r = r as usize;
+            let (y, z) = (r % ny, r / ny);
+            for xw in 0..w {
+                let mut bits = self.surf[r * w + xw];
+                while bits != 0 {
+                    let b = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let x = xw * 64 + b;
+                    let slot = &mut self.fill[block_of(x, y, z)];
+                    let (gi, gj, gk) = (o[0] + x, o[1] + y, o[2] + z);
+                    self.surface_idx[*slot as usize] = [gi as u16, gj as u16, gk as u16];
+                    self.surface_mm[*slot as usize] = grid.centre(gi, gj, gk).as_vec3();
+                    *slot += 1;
                 }
             }
         }

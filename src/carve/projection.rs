@@ -83,8 +83,6 @@ pub struct Siblings {
 struct RectParams {
     half: f32,
     extra_px: f32,
-    inner_extra_px: f32,
-    margin: i32,
     lipschitz: f32,
 }
 
@@ -120,9 +118,7 @@ fn rects8_kernel(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
         let dy = ny * radial + c.k[2] * (n2 + 2.0 * ny * ny) + c.k[3] * xy2;
         let u = c.fx * dx + c.skew * dy + c.cx;
         let v = c.fy * dy + c.cy;
-        let rb = scale * nr;
-        let r = rb + (p.extra_px + F32_SLACK_PX);
-        let ri = rb + p.inner_extra_px;
+        let r = scale * nr + p.extra_px;
         let good = (z[i] > 1.0)
             & (eps <= 0.5)
             & (q <= c.max_r2)
@@ -130,14 +126,40 @@ fn rects8_kernel(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
             & (u.abs() < 1e5)
             & (v.abs() < 1e5);
         ok[i] = good as u32;
-        out.u0[i] = floor_f32(u - r + 0.5) - p.margin;
-        out.u1[i] = floor_f32(u + r + 0.5) + p.margin;
-        out.v0[i] = floor_f32(v - r + 0.5) - p.margin;
-        out.v1[i] = floor_f32(v + r + 0.5) + p.margin;
-        out.iu0[i] = floor_f32(u - ri + 0.5);
-        out.iu1[i] = floor_f32(u + ri + 0.5);
-        out.iv0[i] = floor_f32(v - ri + 0.5);
-        out.iv1[i] = floor_f32(v + ri + 0.5);
+        out.u0[i] = floor_f32(u - r + 0.5);
+        out.u1[i] = floor_f32(u + r + 0.5);
+        out.v0[i] = floor_f32(v - r + 0.5);
+        out.v1[i] = floor_f32(v + r + 0.5);
+    }
+    for (i, o) in ok.iter().enumerate() {
+        out.ok |= (*o as u8) << i;
+    }
+    out
+}
+
+/// The centre pixels of eight sibling voxels: the leaf's share of
+/// [`rects8_kernel`], same arithmetic, without the rectangles.
+#[inline(always)]
+fn centres8_kernel(c: &F32Cam, s: &Siblings) -> Centres8 {
+    let mut out = Centres8::default();
+    let mut ok = [0u32; 8];
+    for i in 0..8 {
+        let b = CHILD_BITS[i];
+        let x = s.c0[0] + b[0] * s.sx[0] + b[1] * s.sy[0] + b[2] * s.sz[0];
+        let y = s.c0[1] + b[0] * s.sx[1] + b[1] * s.sy[1] + b[2] * s.sz[1];
+        let z = s.c0[2] + b[0] * s.sx[2] + b[1] * s.sy[2] + b[2] * s.sz[2];
+        let inv = 1.0 / z;
+        let nx = x * inv;
+        let ny = y * inv;
+        let n2 = nx * nx + ny * ny;
+        let radial = 1.0 + n2 * (c.k[0] + n2 * (c.k[1] + n2 * c.k[4]));
+        let xy2 = 2.0 * nx * ny;
+        let dx = nx * radial + c.k[2] * xy2 + c.k[3] * (n2 + 2.0 * nx * nx);
+        let dy = ny * radial + c.k[2] * (n2 + 2.0 * ny * ny) + c.k[3] * xy2;
+        let u = c.fx * dx + c.skew * dy + c.cx;
+        let v = c.fy * dy + c.cy;
+        let good = (z > 1.0) & (2.0 * n2 <= c.max_r2) & (u.abs() < 1e5) & (v.abs() < 1e5);
+        ok[i] = good as u32;
         out.pu[i] = floor_f32(u + 0.5);
         out.pv[i] = floor_f32(v + 0.5);
     }
@@ -145,6 +167,21 @@ fn rects8_kernel(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
         out.ok |= (*o as u8) << i;
     }
     out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn centres8_avx2(c: &F32Cam, s: &Siblings) -> Centres8 {
+    centres8_kernel(c, s)
+}
+
+/// The pixels of eight sibling voxel centres, and which lanes the camera
+/// can project (in front of it, inside its lens model).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Centres8 {
+    pub pu: [i32; 8],
+    pub pv: [i32; 8],
+    pub ok: u8,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -160,26 +197,13 @@ pub struct Rects8 {
     pub u1: [i32; 8],
     pub v0: [i32; 8],
     pub v1: [i32; 8],
-    /// The inner rectangles (without the footprint radius and margin).
-    pub iu0: [i32; 8],
-    pub iu1: [i32; 8],
-    pub iv0: [i32; 8],
-    pub iv1: [i32; 8],
-    /// The pixel of each centre.
-    pub pu: [i32; 8],
-    pub pv: [i32; 8],
     pub ok: u8,
 }
 
 impl Rects8 {
     #[inline]
-    pub fn get(&self, i: usize) -> Option<[i32; 4]> {
-        (self.ok & (1 << i) != 0).then(|| [self.u0[i], self.u1[i], self.v0[i], self.v1[i]])
-    }
-
-    #[inline]
-    pub fn inner(&self, i: usize) -> [i32; 4] {
-        [self.iu0[i], self.iu1[i], self.iv0[i], self.iv1[i]]
+    pub fn get(&self, i: usize) -> [i32; 4] {
+        [self.u0[i], self.u1[i], self.v0[i], self.v1[i]]
     }
 }
 
@@ -294,28 +318,17 @@ impl CamProjector {
         }
     }
 
-    /// Pixel rectangles of the eight siblings (each the box within `half` mm
-    /// of its centre, radius grown by `extra_px` pixels and then by `margin`
-    /// whole pixels; the inner ones grown by `inner_extra_px` only), using the Jacobian bound `lipschitz` of the region they
-    /// lie in ([`Self::lipschitz_for`]). Lanes the camera cannot bound (too
-    /// close, beyond the lens model) are clear in `ok`. Written over fixed
-    /// arrays so the compiler vectorises it; the dense reference calls it
-    /// too, so both carvers compute every voxel's rectangle identically.
+    /// Pixel rectangles of the eight siblings: each holds the pixel of every
+    /// point within `half` mm of its centre, its radius grown by `extra_px`
+    /// pixels, using the distortion Jacobian bound `lipschitz` of the region
+    /// they lie in. Lanes the camera cannot bound (too close, beyond the lens
+    /// model) are clear in `ok`. Written over fixed arrays so the compiler
+    /// vectorises it.
     #[inline]
-    pub fn rects8(
-        &self,
-        s: &Siblings,
-        half: f32,
-        extra_px: f32,
-        inner_extra_px: f32,
-        margin: i32,
-        lipschitz: f32,
-    ) -> Rects8 {
+    pub fn rects8(&self, s: &Siblings, half: f32, extra_px: f32, lipschitz: f32) -> Rects8 {
         let p = RectParams {
             half,
             extra_px,
-            inner_extra_px,
-            margin,
             lipschitz,
         };
         #[cfg(target_arch = "x86_64")]
@@ -326,6 +339,19 @@ impl CamProjector {
             return unsafe { rects8_avx2(&self.f32s, s, &p) };
         }
         rects8_kernel(&self.f32s, s, &p)
+    }
+
+    /// The centre pixels of eight sibling voxels (child edge 1), as
+    /// [`Self::rects8`] computes them, for the leaves of both carvers.
+    #[inline]
+    pub fn centres8(&self, s: &Siblings) -> Centres8 {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA,
+            // which is all the `target_feature` function requires.
+            return unsafe { centres8_avx2(&self.f32s, s) };
+        }
+        centres8_kernel(&self.f32s, s)
     }
 
     #[inline]
@@ -563,28 +589,36 @@ mod tests {
             );
             let sib = p.siblings(c, 1 << rng.below(5), 5.0);
             let params = RectParams {
-                half: rng.range(0.0, 80.0) as f32,
-                extra_px: 0.4,
-                inner_extra_px: 0.02,
-                margin: rng.below(2) as i32,
+                half: if rng.below(4) == 0 {
+                    0.0
+                } else {
+                    rng.range(0.0, 80.0) as f32
+                },
+                extra_px: 0.02,
                 lipschitz: 1.01,
             };
             let generic = rects8_kernel(&p.f32s, &sib, &params);
+            let centres = centres8_kernel(&p.f32s, &sib);
+            assert_eq!(p.centres8(&sib), centres);
             #[cfg(target_arch = "x86_64")]
             if p.avx2 {
                 // SAFETY: p.avx2 says the CPU has AVX2 and FMA.
+                assert_eq!(unsafe { centres8_avx2(&p.f32s, &sib) }, centres);
+                // SAFETY: as above.
                 let fast = unsafe { rects8_avx2(&p.f32s, &sib, &params) };
                 assert_eq!(fast, generic);
             }
+            // Every lane's rectangle holds its centre's pixel.
+            for i in 0..8 {
+                if generic.ok & centres.ok & (1 << i) != 0 {
+                    let [u0, u1, v0, v1] = generic.get(i);
+                    assert!(
+                        (u0..=u1).contains(&centres.pu[i]) && (v0..=v1).contains(&centres.pv[i])
+                    );
+                }
+            }
             assert_eq!(
-                p.rects8(
-                    &sib,
-                    params.half,
-                    params.extra_px,
-                    params.inner_extra_px,
-                    params.margin,
-                    params.lipschitz
-                ),
+                p.rects8(&sib, params.half, params.extra_px, params.lipschitz),
                 generic
             );
         }
