@@ -241,18 +241,6 @@ impl Silhouette {
         if n == 64 { x } else { x & ((1u64 << n) - 1) }
     }
 
-    /// The 4 × 4 window of mask bits with top-left pixel (u0, v0), row-major
-    /// in nibbles (bit `4 r + c` is pixel (u0 + c, v0 + r)). The window must
-    /// lie inside the image.
-    #[inline]
-    pub fn window4(&self, u0: usize, v0: usize) -> u16 {
-        let mut out = 0u16;
-        for r in 0..4 {
-            out |= ((self.row_bits(v0 + r, u0, u0 + 3) & 0xF) as u16) << (4 * r);
-        }
-        out
-    }
-
     /// How the inclusive rectangle meets the silhouette (outside the image
     /// counts as foreground). Narrow rectangles are read from the bitmap.
     #[inline]
@@ -727,20 +715,6 @@ mod tests {
             };
             assert_eq!(s.coverage(u0, u1, v0, v1), want);
             assert_eq!(s.any(u0, u1, v0, v1), brute > 0);
-        }
-        // 4 × 4 windows agree with the mask.
-        for v in 0..h - 3 {
-            for u in 0..w - 3 {
-                let win = s.window4(u, v);
-                for r in 0..4 {
-                    for c in 0..4 {
-                        assert_eq!(
-                            (win >> (4 * r + c)) & 1 == 1,
-                            s.at((u + c) as i64, (v + r) as i64)
-                        );
-                    }
-                }
-            }
         }
     }
 

@@ -1,16 +1,23 @@
 //! Visual-hull carving: silhouettes in, the surface voxels of the person out.
 //!
-//! A voxel is occupied when its centre falls inside the silhouette of every
-//! camera that delivered a frame, except at most `k` (`carve.tolerate_misses`);
-//! a camera that cannot see a point (outside its image, behind it) does not
-//! carve it. The carver reaches exactly that set coarse to fine: cells of
-//! `top_cell_voxels`³ are tested against each silhouette through a pixel
-//! rectangle that provably holds the pixels of all their voxel centres, with
-//! an O(1) integral-image count — no foreground in it: the camera rejects
-//! the whole cell; all foreground: the camera accepts it and its children
-//! never test that camera again; otherwise the cell splits in eight. Testing
-//! stops at the first camera that rejects. [`reference::carve_dense`] does
-//! the same per voxel per camera, for tests.
+//! A camera keeps a voxel when some foreground pixel lies in the
+//! `(2R + 1)²` box around the pixel of the voxel's centre, `R` the voxel's
+//! footprint radius in that camera (0 under the centre rule; see
+//! `cell_bounds`). A voxel is occupied when every camera that delivered a
+//! frame keeps it, except at most `k` (`carve.tolerate_misses`); a camera that
+//! cannot see a point (outside its image, behind it) does not carve it.
+//!
+//! The carver reaches exactly that set coarse to fine. Each camera's
+//! silhouette is first dilated by each radius the rig needs
+//! ([`tiles::TileMask`]), which turns the rule into "the centre's pixel is
+//! set in the dilated mask". Cells of `top_cell_voxels`³ are then tested
+//! through a pixel rectangle that provably holds the pixels of all their
+//! voxel centres: no set pixel in it, the camera rejects the whole cell;
+//! every pixel set, the camera accepts it and its children never test that
+//! camera again; otherwise the cell splits in eight, down to single voxels
+//! (one bit each). Testing stops at the first camera that rejects.
+//! [`reference::carve_dense`] evaluates the rule voxel by voxel on the
+//! undilated silhouettes, for tests.
 //!
 //! Output: a [`Hull`] — an occupancy bitset over the hull's bounding box, the
 //! surface voxels (occupied with an empty 6-neighbour, as the paper keeps)
@@ -140,6 +147,8 @@ pub struct Carver {
     masks: Vec<Vec<TileMask>>,
     /// Per camera, the radii (bit `r`) some top cell needs.
     needed: Vec<u64>,
+    /// Per camera, the sibling steps of cells of edge `2^l` voxels.
+    steps: Vec<[[[f32; 3]; 3]; 7]>,
     cubes: Vec<LocalCube>,
 }
 
@@ -168,6 +177,7 @@ pub struct Hull {
     /// voxels, and the next free slot of each block.
     surface_rows: Vec<u32>,
     fill: Vec<u32>,
+    zero: Vec<u64>,
 }
 
 /// Edge of a block of the spatial index, voxels.
@@ -178,11 +188,12 @@ pub const BLOCK: usize = 8;
 pub enum CarveRule {
     /// The classic visual hull: the voxel's centre falls in a foreground pixel.
     Centre,
-    /// The conservative hull: some foreground pixel lies within `margin_px`
-    /// pixels of the voxel cube's projection (a pixel within the cube's
-    /// footprint radius plus the margin of the centre's projection). The hull then contains the
-    /// body: every surface point's voxel is kept (a pixel is foreground when
-    /// the body covers its centre, so the rim of a silhouette needs the margin).
+    /// The conservative hull: some foreground pixel lies within the voxel
+    /// cube's footprint radius plus `margin_px` of the centre's projection
+    /// (rounded to whole pixels, a square box; see `cell_bounds`). The hull
+    /// then contains the body: every surface point's voxel is kept (a pixel
+    /// is foreground when the body covers its centre, so the rim of a
+    /// silhouette needs the margin).
     Footprint { margin_px: f32 },
 }
 
@@ -292,6 +303,10 @@ impl Carver {
                     .collect()
             })
             .collect();
+        let steps = projectors
+            .iter()
+            .map(|p| std::array::from_fn(|l| p.sibling_steps(1 << l, grid.voxel_mm)))
+            .collect();
         Ok(Self {
             grid,
             projectors,
@@ -303,6 +318,7 @@ impl Carver {
             bounds,
             masks,
             needed,
+            steps,
             cubes: Vec::new(),
         })
     }
@@ -407,6 +423,7 @@ impl Carver {
             t,
             bounds: &self.bounds,
             masks: &self.masks,
+            steps: &self.steps,
         };
         let cells = &self.top_cells;
         let work = |(idx, (cell, cube)): (usize, (&[usize; 3], &mut LocalCube))| -> CarveStats {
@@ -495,6 +512,7 @@ struct Ctx<'a> {
     t: usize,
     bounds: &'a CellBounds,
     masks: &'a [Vec<TileMask>],
+    steps: &'a [[[[f32; 3]; 3]; 7]],
 }
 
 /// The voxel-centre box of the top cell at `at`, clipped to the grid: its centre and half-diagonal.
@@ -527,7 +545,8 @@ pub(crate) fn leaf_rects(
 /// whose centre pixel is set in the dilated mask, lies outside the image, or
 /// cannot be projected.
 #[inline]
-fn leaf_batch(mask: &TileMask, r: &projection::Centres8, w: i32, h: i32) -> u8 {
+fn leaf_batch(mask: &TileMask, r: &projection::Centres8) -> u8 {
+    let (w, h) = (mask.width() as i32, mask.height() as i32);
     let mut keep = !r.ok;
     for i in 0..8 {
         let (u, v) = (r.pu[i], r.pv[i]);
@@ -661,22 +680,24 @@ impl<'a> Ctx<'a> {
         let mut miss = [misses; 8];
         let mut order = unresolved;
         let mut next = (order & (1 << *hint) != 0).then_some(*hint);
+        let first = self.grid.centre(at[0], at[1], at[2]);
         while order != 0 && alive != 0 {
             let cam = next
                 .take()
                 .unwrap_or_else(|| order.trailing_zeros() as usize);
             order &= !(1 << cam);
-            let sil = self.sils[cam].expect("present");
             let mask = &self.masks[cam][cell.radius[cam] as usize];
-            stats.point_tests += alive.count_ones() as u64;
-            let px = leaf_rects(self.grid, &self.proj[cam], at);
-            let killed = alive & !leaf_batch(mask, &px, sil.width as i32, sil.height as i32);
+            stats.point_tests += POP8[alive as usize] as u64;
+            // What `leaf_rects` computes, with the steps looked up.
+            let sib = self.proj[cam].siblings_at(first, &self.steps[cam][0]);
+            let px = self.proj[cam].centres8(&sib);
+            let killed = alive & !leaf_batch(mask, &px);
             if killed != 0 {
                 *hint = cam;
                 alive &= !self.count_misses(killed, &mut miss);
             }
         }
-        stats.cells_tested += alive.count_ones() as u64;
+        stats.cells_tested += POP8[alive as usize] as u64;
         if alive == 0 {
             return;
         }
@@ -743,6 +764,7 @@ impl<'a> Ctx<'a> {
         let off = (h as f64 - 1.0) * 0.5 * v;
         let first = self.grid.centre(at[0], at[1], at[2]) + DVec3::splat(off);
         let half = ((h as f64 - 1.0) * v * 3f64.sqrt() * 0.5) as f32;
+        let level = h.trailing_zeros() as usize;
         let mut order = unresolved;
         let mut next = (order & (1 << *hint) != 0).then_some(*hint);
         while order != 0 && alive != 0 {
@@ -750,12 +772,11 @@ impl<'a> Ctx<'a> {
                 .take()
                 .unwrap_or_else(|| order.trailing_zeros() as usize);
             order &= !(1 << cam);
-            let sil = self.sils[cam].expect("present");
             let r = cell.radius[cam] as i32;
             let mask = &self.masks[cam][r as usize];
             let bit = 1u64 << cam;
-            stats.rect_tests += alive.count_ones() as u64;
-            let sib = self.proj[cam].siblings(first, h, v);
+            stats.rect_tests += POP8[alive as usize] as u64;
+            let sib = self.proj[cam].siblings_at(first, &self.steps[cam][level]);
             // Each child's rectangle holds its voxel centres' pixels (a
             // second slack covers the leaves' own f32 rounding). The camera
             // rejects a child when no pixel of it is set in the dilated
@@ -768,6 +789,7 @@ impl<'a> Ctx<'a> {
                 lanes &= lanes - 1;
                 let [a0, a1, b0, b1] = rects.get(i);
                 let (any, all) = mask.query(a0, a1, b0, b1).unwrap_or_else(|| {
+                    let sil = self.sils[cam].expect("present");
                     let (a0, a1, b0, b1) = (a0 as i64, a1 as i64, b0 as i64, b1 as i64);
                     let r = r as i64;
                     (
@@ -789,7 +811,7 @@ impl<'a> Ctx<'a> {
                 alive &= !self.count_misses(rejected, &mut miss);
             }
         }
-        stats.cells_tested += alive.count_ones() as u64;
+        stats.cells_tested += POP8[alive as usize] as u64;
         while alive != 0 {
             let i = alive.trailing_zeros() as usize;
             alive &= alive - 1;
@@ -825,6 +847,17 @@ impl<'a> Ctx<'a> {
         }
     }
 }
+
+/// Set bits of each byte (the baseline x86-64 target has no popcount).
+const POP8: [u8; 256] = {
+    let mut t = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        t[i] = (i as u32).count_ones() as u8;
+        i += 1;
+    }
+    t
+};
 
 /// The per-camera bounds of the top cell being carved.
 struct TopCell<'a> {
@@ -898,12 +931,16 @@ impl Hull {
         self.surface_rows.clear();
         let occ = &self.occ;
         let mut occupied = 0u64;
-        let at = |y: usize, z: usize, dy: isize, dz: isize, x: usize| -> u64 {
+        self.zero.clear();
+        self.zero.resize(w, 0);
+        let zero = &self.zero[..];
+        let row = |y: usize, z: usize, dy: isize, dz: isize| -> &[u64] {
             let (yy, zz) = (y as isize + dy, z as isize + dz);
             if yy < 0 || zz < 0 || yy as usize >= ny || zz as usize >= nz {
-                return 0;
+                return zero;
             }
-            occ[(zz as usize * ny + yy as usize) * w + x]
+            let r = (zz as usize * ny + yy as usize) * w;
+            &occ[r..r + w]
         };
         for z in 0..nz {
             for y in 0..ny {
@@ -912,6 +949,13 @@ impl Hull {
                 if me.iter().all(|m| *m == 0) {
                     continue;
                 }
+                let (ym, yp, zm, zp) = (
+                    row(y, z, -1, 0),
+                    row(y, z, 1, 0),
+                    row(y, z, 0, -1),
+                    row(y, z, 0, 1),
+                );
+                let surf = &mut self.surf[r * w..(r + 1) * w];
                 let mut any = 0u64;
                 for x in 0..w {
                     let m = me[x];
@@ -923,14 +967,9 @@ impl Hull {
                     let next = if x + 1 < w { me[x + 1] } else { 0 };
                     let left = (m << 1) | (prev >> 63);
                     let right = (m >> 1) | (next << 63);
-                    let interior = left
-                        & right
-                        & at(y, z, -1, 0, x)
-                        & at(y, z, 1, 0, x)
-                        & at(y, z, 0, -1, x)
-                        & at(y, z, 0, 1, x);
+                    let interior = left & right & ym[x] & yp[x] & zm[x] & zp[x];
                     let s = m & !interior;
-                    self.surf[r * w + x] = s;
+                    surf[x] = s;
                     any |= s;
                 }
                 if any != 0 {

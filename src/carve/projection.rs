@@ -307,14 +307,30 @@ impl CamProjector {
     /// voxel-centre-box centre `first_centre` (mm, world), on a grid of `voxel_mm`.
     #[inline]
     pub fn siblings(&self, first_centre: DVec3, child_voxels: usize, voxel_mm: f64) -> Siblings {
-        let c0 = self.rot * first_centre + self.trans;
+        self.siblings_at(first_centre, &self.sibling_steps(child_voxels, voxel_mm))
+    }
+
+    /// The steps between siblings of edge `child_voxels` (camera frame, mm),
+    /// the part of [`Self::siblings`] the carver computes once per level.
+    pub fn sibling_steps(&self, child_voxels: usize, voxel_mm: f64) -> [[f32; 3]; 3] {
         let step = child_voxels as f64 * voxel_mm;
         let f = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32];
+        [
+            f(self.rot.x_axis * step),
+            f(self.rot.y_axis * step),
+            f(self.rot.z_axis * step),
+        ]
+    }
+
+    /// [`Self::siblings`] with the steps given.
+    #[inline]
+    pub fn siblings_at(&self, first_centre: DVec3, steps: &[[f32; 3]; 3]) -> Siblings {
+        let c0 = self.rot * first_centre + self.trans;
         Siblings {
-            c0: f(c0),
-            sx: f(self.rot.x_axis * step),
-            sy: f(self.rot.y_axis * step),
-            sz: f(self.rot.z_axis * step),
+            c0: [c0.x as f32, c0.y as f32, c0.z as f32],
+            sx: steps[0],
+            sy: steps[1],
+            sz: steps[2],
         }
     }
 

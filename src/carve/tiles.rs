@@ -115,6 +115,14 @@ impl TileMask {
         self.radius
     }
 
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
     /// Whether the mask fits an image of this size.
     pub fn fits(&self, width: usize, height: usize) -> bool {
         self.width == width && self.height == height
