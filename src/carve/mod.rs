@@ -990,15 +990,19 @@ impl Hull {
         self.block_start.resize(nb + 1, 0);
         let block_of =
             |x: usize, y: usize, z: usize| ((z / BLOCK) * bd[1] + y / BLOCK) * bd[0] + x / BLOCK;
+        // A block is 8 voxels along x: one byte of a row's word.
+        const _: () = assert!(BLOCK == 8);
         for &r in &self.surface_rows {
             let r = r as usize;
             let (y, z) = (r % ny, r / ny);
+            let first = block_of(0, y, z) + 1;
             for xw in 0..w {
-                let mut bits = self.surf[r * w + xw];
-                while bits != 0 {
-                    let b = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    self.block_start[block_of(xw * 64 + b, y, z) + 1] += 1;
+                let bits = self.surf[r * w + xw];
+                if bits == 0 {
+                    continue;
+                }
+                for (k, byte) in bits.to_le_bytes().into_iter().enumerate() {
+                    self.block_start[first + xw * 8 + k] += POP8[byte as usize] as u32;
                 }
             }
         }

@@ -42,6 +42,8 @@ struct F32Cam {
     k: [f32; 5],
     max_r2: f32,
     pixel_scale: f32,
+    /// The lens has tangential terms (`k[2]`, `k[3]`).
+    tangential: bool,
 }
 
 /// Bit offsets (x, y, z) of the eight children of a cell, in child order.
@@ -90,7 +92,7 @@ struct RectParams {
 /// vectorises it (4 lanes with SSE2, 8 with AVX2). Float operations are
 /// never contracted or reordered, so every instruction set gives the same bits.
 #[inline(always)]
-fn rects8_kernel(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
+fn rects8_kernel<const TAN: bool>(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
     let mut x = [0f32; 8];
     let mut y = [0f32; 8];
     let mut z = [0f32; 8];
@@ -113,9 +115,7 @@ fn rects8_kernel(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
         let q = 2.0 * (n2 + nr * nr);
         // Distortion (OpenCV), then intrinsics.
         let radial = 1.0 + n2 * (c.k[0] + n2 * (c.k[1] + n2 * c.k[4]));
-        let xy2 = 2.0 * nx * ny;
-        let dx = nx * radial + c.k[2] * xy2 + c.k[3] * (n2 + 2.0 * nx * nx);
-        let dy = ny * radial + c.k[2] * (n2 + 2.0 * ny * ny) + c.k[3] * xy2;
+        let (dx, dy) = distort::<TAN>(c, nx, ny, n2, radial);
         let u = c.fx * dx + c.skew * dy + c.cx;
         let v = c.fy * dy + c.cy;
         let r = scale * nr + p.extra_px;
@@ -137,10 +137,26 @@ fn rects8_kernel(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
     out
 }
 
+/// The distorted normalised point (OpenCV model) from its radial factor;
+/// `TAN = false` for a camera without tangential terms, which skips them
+/// (adding their zero terms would change no bit of a finite result).
+#[inline(always)]
+fn distort<const TAN: bool>(c: &F32Cam, nx: f32, ny: f32, n2: f32, radial: f32) -> (f32, f32) {
+    if TAN {
+        let xy2 = 2.0 * nx * ny;
+        (
+            nx * radial + c.k[2] * xy2 + c.k[3] * (n2 + 2.0 * nx * nx),
+            ny * radial + c.k[2] * (n2 + 2.0 * ny * ny) + c.k[3] * xy2,
+        )
+    } else {
+        (nx * radial, ny * radial)
+    }
+}
+
 /// The centre pixels of eight sibling voxels: the leaf's share of
 /// [`rects8_kernel`], same arithmetic, without the rectangles.
 #[inline(always)]
-fn centres8_kernel(c: &F32Cam, s: &Siblings) -> Centres8 {
+fn centres8_kernel<const TAN: bool>(c: &F32Cam, s: &Siblings) -> Centres8 {
     let mut out = Centres8::default();
     let mut ok = [0u32; 8];
     for i in 0..8 {
@@ -153,9 +169,7 @@ fn centres8_kernel(c: &F32Cam, s: &Siblings) -> Centres8 {
         let ny = y * inv;
         let n2 = nx * nx + ny * ny;
         let radial = 1.0 + n2 * (c.k[0] + n2 * (c.k[1] + n2 * c.k[4]));
-        let xy2 = 2.0 * nx * ny;
-        let dx = nx * radial + c.k[2] * xy2 + c.k[3] * (n2 + 2.0 * nx * nx);
-        let dy = ny * radial + c.k[2] * (n2 + 2.0 * ny * ny) + c.k[3] * xy2;
+        let (dx, dy) = distort::<TAN>(c, nx, ny, n2, radial);
         let u = c.fx * dx + c.skew * dy + c.cx;
         let v = c.fy * dy + c.cy;
         let good = (z > 1.0) & (2.0 * n2 <= c.max_r2) & (u.abs() < 1e5) & (v.abs() < 1e5);
@@ -171,8 +185,8 @@ fn centres8_kernel(c: &F32Cam, s: &Siblings) -> Centres8 {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn centres8_avx2(c: &F32Cam, s: &Siblings) -> Centres8 {
-    centres8_kernel(c, s)
+fn centres8_avx2<const TAN: bool>(c: &F32Cam, s: &Siblings) -> Centres8 {
+    centres8_kernel::<TAN>(c, s)
 }
 
 /// The pixels of eight sibling voxel centres, and which lanes the camera
@@ -186,8 +200,8 @@ pub struct Centres8 {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn rects8_avx2(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
-    rects8_kernel(c, s, p)
+fn rects8_avx2<const TAN: bool>(c: &F32Cam, s: &Siblings, p: &RectParams) -> Rects8 {
+    rects8_kernel::<TAN>(c, s, p)
 }
 
 /// Rectangles of eight siblings (inclusive pixel bounds) and which lanes hold one.
@@ -298,6 +312,7 @@ impl CamProjector {
                     f32::MAX
                 },
                 pixel_scale: (i.fx.max(i.fy) + i.skew.abs()) as f32,
+                tangential: i.distortion.p1 != 0.0 || i.distortion.p2 != 0.0,
             },
             avx2: avx2_available(),
         }
@@ -352,9 +367,19 @@ impl CamProjector {
             // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA
             // (`is_x86_feature_detected!` in `new`), which is all the
             // `target_feature` function requires.
-            return unsafe { rects8_avx2(&self.f32s, s, &p) };
+            return unsafe {
+                if self.f32s.tangential {
+                    rects8_avx2::<true>(&self.f32s, s, &p)
+                } else {
+                    rects8_avx2::<false>(&self.f32s, s, &p)
+                }
+            };
         }
-        rects8_kernel(&self.f32s, s, &p)
+        if self.f32s.tangential {
+            rects8_kernel::<true>(&self.f32s, s, &p)
+        } else {
+            rects8_kernel::<false>(&self.f32s, s, &p)
+        }
     }
 
     /// The centre pixels of eight sibling voxels (child edge 1), as
@@ -365,9 +390,19 @@ impl CamProjector {
         if self.avx2 {
             // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA,
             // which is all the `target_feature` function requires.
-            return unsafe { centres8_avx2(&self.f32s, s) };
+            return unsafe {
+                if self.f32s.tangential {
+                    centres8_avx2::<true>(&self.f32s, s)
+                } else {
+                    centres8_avx2::<false>(&self.f32s, s)
+                }
+            };
         }
-        centres8_kernel(&self.f32s, s)
+        if self.f32s.tangential {
+            centres8_kernel::<true>(&self.f32s, s)
+        } else {
+            centres8_kernel::<false>(&self.f32s, s)
+        }
     }
 
     #[inline]
@@ -613,16 +648,32 @@ mod tests {
                 extra_px: 0.02,
                 lipschitz: 1.01,
             };
-            let generic = rects8_kernel(&p.f32s, &sib, &params);
-            let centres = centres8_kernel(&p.f32s, &sib);
+            let generic = rects8_kernel::<true>(&p.f32s, &sib, &params);
+            let centres = centres8_kernel::<true>(&p.f32s, &sib);
             assert_eq!(p.centres8(&sib), centres);
+            // Without tangential terms, skipping them changes no bit.
+            let radial_only = F32Cam {
+                k: [p.f32s.k[0], p.f32s.k[1], 0.0, 0.0, p.f32s.k[4]],
+                ..p.f32s.clone()
+            };
+            assert_eq!(
+                rects8_kernel::<true>(&radial_only, &sib, &params),
+                rects8_kernel::<false>(&radial_only, &sib, &params)
+            );
+            assert_eq!(
+                centres8_kernel::<true>(&radial_only, &sib),
+                centres8_kernel::<false>(&radial_only, &sib)
+            );
             #[cfg(target_arch = "x86_64")]
             if p.avx2 {
                 // SAFETY: p.avx2 says the CPU has AVX2 and FMA.
-                assert_eq!(unsafe { centres8_avx2(&p.f32s, &sib) }, centres);
+                assert_eq!(unsafe { centres8_avx2::<true>(&p.f32s, &sib) }, centres);
                 // SAFETY: as above.
-                let fast = unsafe { rects8_avx2(&p.f32s, &sib, &params) };
+                let fast = unsafe { rects8_avx2::<true>(&p.f32s, &sib, &params) };
                 assert_eq!(fast, generic);
+                // SAFETY: as above.
+                let fast = unsafe { rects8_avx2::<false>(&radial_only, &sib, &params) };
+                assert_eq!(fast, rects8_kernel::<false>(&radial_only, &sib, &params));
             }
             // Every lane's rectangle holds its centre's pixel.
             for i in 0..8 {

@@ -80,6 +80,9 @@ pub struct TileMask {
     base: Vec<u64>,
     /// Scratch: one row, vertically dilated, in words.
     col: Vec<u64>,
+    /// Tiles the last build wrote beyond the border pattern, inclusive
+    /// `(ty0, ty1, tx0, tx1)`: all a rebuild has to restore.
+    dirty: Option<(usize, usize, usize, usize)>,
 }
 
 impl TileMask {
@@ -108,6 +111,7 @@ impl TileMask {
             tiles: base.clone(),
             base,
             col: vec![0; width.div_ceil(64)],
+            dirty: None,
         }
     }
 
@@ -133,7 +137,12 @@ impl TileMask {
     /// touched beyond a copy of the border pattern.
     pub fn build(&mut self, sil: &Silhouette) {
         debug_assert!(self.fits(sil.width, sil.height));
-        self.tiles.copy_from_slice(&self.base);
+        if let Some((ty0, ty1, tx0, tx1)) = self.dirty.take() {
+            for ty in ty0..=ty1 {
+                let span = ty * self.tw + tx0..=ty * self.tw + tx1;
+                self.tiles[span.clone()].copy_from_slice(&self.base[span]);
+            }
+        }
         let Some([u0, u1, v0, v1]) = sil.bbox else {
             return;
         };
@@ -144,7 +153,9 @@ impl TileMask {
         let ub = (u1 + r).min(w - 1);
         let (wa, wb) = (ua / 64, ub / 64);
         let (txa, txb) = (ua / 8, ub / 8);
-        for v in v0.saturating_sub(r)..=(v1 + r).min(h - 1) {
+        let (va, vb) = (v0.saturating_sub(r), (v1 + r).min(h - 1));
+        self.dirty = Some((va / 8, vb / 8, txa, txb));
+        for v in va..=vb {
             // Vertical: OR of the silhouette rows within R (rows outside the
             // bounding box are empty).
             let lo = v.saturating_sub(r).max(v0);
@@ -333,18 +344,19 @@ mod tests {
 
     #[test]
     fn a_rebuild_forgets_the_previous_frame() {
-        let a = blobs(90, 50, 7);
-        let b = Silhouette::from_mask(90, 50, &vec![0u8; 90 * 50]);
+        let empty = Silhouette::from_mask(90, 50, &vec![0u8; 90 * 50]);
+        let frames = [blobs(90, 50, 7), empty.clone(), blobs(90, 50, 8), blobs(90, 50, 9), empty];
         let mut t = TileMask::new(90, 50, 2);
-        t.build(&a);
-        t.build(&b);
-        for v in 0..50 {
-            for u in 0..90 {
-                assert_eq!(
-                    t.pixel(u, v),
-                    dilated(&b, 2, u as i64, v as i64),
-                    "({u}, {v})"
-                );
+        for (f, s) in frames.iter().enumerate() {
+            t.build(s);
+            for v in 0..50 {
+                for u in 0..90 {
+                    assert_eq!(
+                        t.pixel(u, v),
+                        dilated(s, 2, u as i64, v as i64),
+                        "frame {f} ({u}, {v})"
+                    );
+                }
             }
         }
     }
