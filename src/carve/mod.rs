@@ -532,7 +532,7 @@ pub(crate) fn top_cell_box(grid: &Grid, t: usize, at: [usize; 3]) -> (DVec3, f64
 /// block at `base` (`pu`, `pv`, and `ok` for the lanes it can project); the
 /// shared leaf computation of both carvers.
 #[inline]
-pub(crate) fn leaf_rects(
+pub(crate) fn leaf_pixels(
     grid: &Grid,
     proj: &CamProjector,
     base: [usize; 3],
@@ -688,7 +688,7 @@ impl<'a> Ctx<'a> {
             order &= !(1 << cam);
             let mask = &self.masks[cam][cell.radius[cam] as usize];
             stats.point_tests += POP8[alive as usize] as u64;
-            // What `leaf_rects` computes, with the steps looked up.
+            // What `leaf_pixels` computes, with the steps looked up.
             let sib = self.proj[cam].siblings_at(first, &self.steps[cam][0]);
             let px = self.proj[cam].centres8(&sib);
             let killed = alive & !leaf_batch(mask, &px);

@@ -382,8 +382,8 @@ impl CamProjector {
         }
     }
 
-    /// The centre pixels of eight sibling voxels (child edge 1), as
-    /// [`Self::rects8`] computes them, for the leaves of both carvers.
+    /// The centre pixels of eight sibling voxels (child edge 1), for the
+    /// leaves of both carvers.
     #[inline]
     pub fn centres8(&self, s: &Siblings) -> Centres8 {
         #[cfg(target_arch = "x86_64")]

@@ -2,12 +2,12 @@
 //! at a time. Too slow for live use (70 M voxels × 16 cameras at 5 mm); it
 //! exists so tests can check that the coarse-to-fine carver returns exactly
 //! the same voxels. It shares only the geometry with the fast carver (the
-//! voxel centres' pixels, `leaf_rects`, and each top cell's footprint radius,
+//! voxel centres' pixels, `leaf_pixels`, and each top cell's footprint radius,
 //! `cell_bounds`) and asks the silhouette itself whether the box around each
 //! centre pixel holds foreground, with no dilated masks and no hierarchy.
 
 use super::projection::CamProjector;
-use super::{CarveRule, Grid, UNBOUNDED, cell_bounds, leaf_rects};
+use super::{CarveRule, Grid, UNBOUNDED, cell_bounds, leaf_pixels};
 use crate::silhouette::Silhouette;
 
 /// Occupied voxels, as a flat `dims[0] × dims[1] × dims[2]` array (x fastest).
@@ -36,7 +36,7 @@ pub fn carve_dense(
                     if radius[c] == UNBOUNDED {
                         continue;
                     }
-                    let px = leaf_rects(grid, p, base);
+                    let px = leaf_pixels(grid, p, base);
                     if px.ok & (1 << lane) == 0 {
                         continue;
                     }

@@ -345,7 +345,13 @@ mod tests {
     #[test]
     fn a_rebuild_forgets_the_previous_frame() {
         let empty = Silhouette::from_mask(90, 50, &vec![0u8; 90 * 50]);
-        let frames = [blobs(90, 50, 7), empty.clone(), blobs(90, 50, 8), blobs(90, 50, 9), empty];
+        let frames = [
+            blobs(90, 50, 7),
+            empty.clone(),
+            blobs(90, 50, 8),
+            blobs(90, 50, 9),
+            empty,
+        ];
         let mut t = TileMask::new(90, 50, 2);
         for (f, s) in frames.iter().enumerate() {
             t.build(s);
