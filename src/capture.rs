@@ -276,18 +276,26 @@ impl Capture {
         })
     }
 
-    /// Stops the trigger (the triggerbox gets `S0`), the cameras and the barrier.
-    pub async fn stop(mut self) -> anyhow::Result<()> {
+    /// Stops the pulses (the triggerbox gets `S0`, the software pulser ends)
+    /// and waits for the trigger task, leaving cameras and barrier running:
+    /// the frames of pulses already fired still arrive and still make
+    /// framesets. Later calls (and [`Capture::stop`]) return `Ok` at once.
+    pub async fn stop_trigger(&mut self) -> anyhow::Result<()> {
         if let Some(tx) = self.trigger_stop.take() {
             let _ = tx.send(());
         }
-        let mut result = Ok(());
-        if let Some(t) = self.trigger_task.take() {
-            result = t
+        match self.trigger_task.take() {
+            Some(t) => t
                 .await
                 .map_err(|e| anyhow::anyhow!("trigger task: {e}"))
-                .and_then(|r| r);
+                .and_then(|r| r),
+            None => Ok(()),
         }
+    }
+
+    /// Stops the trigger (the triggerbox gets `S0`), the cameras and the barrier.
+    pub async fn stop(mut self) -> anyhow::Result<()> {
+        let result = self.stop_trigger().await;
         for c in std::mem::take(&mut self.cameras) {
             c.join().await;
         }
@@ -483,11 +491,20 @@ fn barrier_loop(
         }
         let view = clock_view(&status.borrow());
         match got {
-            Ok(f) => barrier.push(f, &view, &mut ready),
+            Ok(f) => {
+                barrier.push(f, &view, &mut ready);
+                // Place every frame already queued before judging deadlines:
+                // a stall of this thread must not make frames that came in
+                // time late. (At most a channel's worth, so this ends.)
+                for _ in 0..frames.capacity().unwrap_or(4 * n) {
+                    let Ok(f) = frames.try_recv() else { break };
+                    barrier.push(f, &view, &mut ready);
+                }
+            }
             Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
             Err(_) => {}
         }
-        barrier.poll(now, &mut ready);
+        barrier.poll(now_us(), &mut ready);
         for fs in ready.drain(..) {
             send(fs);
         }

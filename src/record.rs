@@ -34,6 +34,8 @@ pub struct RecordOptions {
 pub struct CameraReport {
     pub id: String,
     pub frames: u64,
+    /// Frames written to the session.
+    pub recorded: u64,
     /// Frames dropped before the barrier (no buffer, queue full, incomplete, bad).
     pub drops: u64,
     pub incomplete_buffers: u64,
@@ -54,6 +56,10 @@ pub struct RecordReport {
     pub pulse_last: Option<u64>,
     /// Framesets dropped: barrier queue full, or recorder queue full.
     pub dropped_framesets: u64,
+    /// Framesets of pulses fired before the trigger stopped that came after
+    /// `--framesets` was reached (not written; with `--seconds` or a signal
+    /// they are written).
+    pub after_limit: u64,
     pub bytes: u64,
     pub seconds: f64,
     /// Bytes written per second of recording, MB/s (10^6).
@@ -223,6 +229,36 @@ pub async fn record(
         }
     }
     let seconds = started.elapsed().as_secs_f64();
+    // Stop the pulses, then take the framesets of pulses already fired:
+    // their frames are still on the way (cameras, barrier, queues). The
+    // barrier sends each by its deadline, so once nothing has come for two
+    // deadlines and three periods it holds nothing more.
+    let mut capture = capture;
+    let trigger_err = capture.stop_trigger().await.err();
+    let mut after_limit = 0u64;
+    if stopped_by != "write-error" {
+        let rate = cfg.raw.trigger.rate_hz.unwrap_or(cfg.rig.rate_hz).max(1.0);
+        let quiet =
+            Duration::from_secs_f64((2.0 * cfg.raw.sync.deadline_ms / 1e3 + 3.0 / rate).max(0.2));
+        let give_up = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < give_up {
+            let rx = fs_rx.clone();
+            let got = tokio::task::spawn_blocking(move || rx.recv_timeout(quiet))
+                .await
+                .ok()
+                .and_then(|r| r.ok());
+            let Some(fs) = got else { break };
+            if opts.framesets.is_some_and(|m| accepted >= m) {
+                after_limit += 1;
+                continue;
+            }
+            match tx.try_send(ToWriter::Set(fs)) {
+                Ok(()) => accepted += 1,
+                Err(crossbeam_channel::TrySendError::Full(_)) => writer_drops += 1,
+                Err(crossbeam_channel::TrySendError::Disconnected(_)) => break,
+            }
+        }
+    }
     let link_status = capture.link.borrow().clone();
     let link_counts = capture.link_counters.snapshot();
     let barrier_drops = capture.dropped_framesets.load(Ordering::Relaxed);
@@ -232,7 +268,12 @@ pub async fn record(
         .map(|c| (c.id.clone(), c.counters.snapshot()))
         .collect();
     let sync_stats = capture.sync.clone();
-    let trigger_err = capture.stop().await.err().map(|e| format!("{e:#}"));
+    let trigger_err = capture
+        .stop()
+        .await
+        .err()
+        .or(trigger_err)
+        .map(|e| format!("{e:#}"));
     let sync = sync_stats.lock().ok().map(|s| s.clone());
     drop(tx);
     let (w, write_err, first, last) = writer_thread
@@ -254,6 +295,7 @@ pub async fn record(
         pulse_first: first,
         pulse_last: last,
         dropped_framesets: barrier_drops + writer_drops,
+        after_limit,
         bytes: stats.bytes,
         seconds,
         write_mb_s: stats.bytes as f64 / 1e6 / seconds.max(1e-9),
@@ -264,6 +306,7 @@ pub async fn record(
             .map(|(id, c)| CameraReport {
                 id,
                 frames: c.frames,
+                recorded: 0,
                 drops: c.no_buffer + c.queue_full + c.incomplete + c.bad_frames,
                 incomplete_buffers: c.incomplete,
                 reopens: c.opens.saturating_sub(1),
@@ -285,6 +328,13 @@ pub async fn record(
         let info = crate::info::info(&r);
         report.complete = info.complete;
         report.incomplete = info.incomplete;
+        for fs in r.index() {
+            for f in &fs.frames {
+                if let Some(c) = report.cameras.get_mut(f.camera as usize) {
+                    c.recorded += 1;
+                }
+            }
+        }
     }
     let _ = std::fs::write(
         std::path::Path::new(&report.session).join("record.json"),

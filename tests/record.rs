@@ -76,7 +76,9 @@ fn assert_lossless(session: &Path, report: &serde_json::Value, cameras: usize) -
     for c in report["cameras"].as_array().unwrap() {
         assert_eq!(u(&c["drops"]), 0, "{c}");
         assert_eq!(u(&c["missing"]), 0, "{c}");
+        assert_eq!(u(&c["recorded"]), n, "{c}");
     }
+    assert_eq!(u(&report["after_limit"]), 0);
     let info = info_json(session);
     assert_eq!(u(&info["framesets"]), n);
     assert_eq!(u(&info["complete"]), n);
@@ -388,11 +390,12 @@ mod gige {
 
     /// A room of `cameras` fake cameras on the simulated triggerbox. The fake
     /// cameras share this host's two cores with voxcap, so their frames
-    /// arrive with its scheduling jitter: the frameset deadline is 50 ms, and
-    /// 120 ms for 16 cameras (152 MB/s of GVSP on loopback plus the writer on
-    /// two cores: a frame now and then comes more than 50 ms late).
+    /// arrive with its scheduling jitter: the frameset deadline is 120 ms
+    /// (with 16 cameras, 152 MB/s of GVSP on loopback plus the writer on two
+    /// cores bring a frame more than 50 ms late now and then; with 4, a
+    /// stall of the CI host did). A recording trades that latency freely.
     fn gige_config(dir: &Path, rig: &str, cameras: usize) -> (PathBuf, PathBuf) {
-        let deadline_ms = if cameras > 8 { 120.0 } else { 50.0 };
+        let deadline_ms = 120.0;
         let link = dir.join("ttyTB");
         let mut body = format!(
             "[trigger]\nmode = \"triggerbox\"\ndevice = {:?}\nstart_gap_ms = 500\nopen_wait_ms = 100\n\n\
@@ -615,6 +618,8 @@ mod gige {
         let late = u(&report["sync"]["late_frames"]);
         let mut others_missing = 0;
         for (i, c) in cams.iter().enumerate() {
+            // Each frameset holds the camera's frame or marks it missing.
+            assert_eq!(u(&c["recorded"]) + u(&c["missing"]), n, "{c}");
             if i != 2 {
                 assert_eq!(u(&c["frames"]), n + 1, "{c}");
                 assert_eq!(u(&c["drops"]), 0, "{c}");
