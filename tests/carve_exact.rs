@@ -182,3 +182,56 @@ fn bad_inputs_are_errors() {
     assert_eq!(hull.occupied, 0);
     assert_eq!(hull.surface_count(), 0);
 }
+
+/// `s` moved by `(du, dv)` pixels (what leaves the image is lost).
+fn shifted(s: &Silhouette, du: usize, dv: usize) -> Silhouette {
+    let (w, h) = (s.width, s.height);
+    let mut m = vec![0u8; w * h];
+    for v in dv..h {
+        for u in du..w {
+            m[v * w + u] = s.mask[(v - dv) * w + (u - du)];
+        }
+    }
+    Silhouette::from_mask(w, h, &m)
+}
+
+/// Everything a carve returns, in an order that does not depend on the
+/// block index: occupied voxels, surface voxels with their centres.
+fn hull_contents(h: &Hull) -> (Vec<[usize; 3]>, Vec<([u16; 3], [u32; 3])>, u64) {
+    let mut occ = h.occupied_voxels();
+    occ.sort();
+    let mut surf: Vec<([u16; 3], [u32; 3])> = h
+        .surface_idx
+        .iter()
+        .zip(&h.surface_mm)
+        .map(|(i, p)| (*i, [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]))
+        .collect();
+    surf.sort();
+    (occ, surf, h.occupied)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, .. ProptestConfig::default() })]
+    /// The carver and hull keep scratch from frame to frame (the top cells'
+    /// rows, the tile masks, the surface arrays) and clear only what the last
+    /// frame wrote: a sequence of different framesets, an empty one among
+    /// them, gives what fresh ones give.
+    #[test]
+    fn a_reused_carver_and_hull_equal_fresh_ones(seed in any::<u64>(), top_log in 1u32..7, du in 0usize..15, dv in 0usize..9) {
+        let (cams, volume, sils) = scene(seed);
+        let top = 1usize << top_log;
+        let rule = CarveRule::Footprint { margin_px: 0.5 };
+        let Ok(mut carver) = Carver::with_rule(&cams, &volume, top, 0, rule) else { return Ok(()) };
+        let moved: Vec<Silhouette> = sils.iter().map(|s| shifted(s, du, dv)).collect();
+        let empty: Vec<Silhouette> = sils.iter().map(|s| Silhouette::from_mask(s.width, s.height, &vec![0; s.width * s.height])).collect();
+        let mut hull = Hull::default();
+        for frame in [&sils, &moved, &empty, &sils, &moved, &sils] {
+            let refs: Vec<Option<&Silhouette>> = frame.iter().map(Some).collect();
+            carver.carve_serial(&refs, &mut hull).unwrap();
+            let mut fresh = Carver::with_rule(&cams, &volume, top, 0, rule).unwrap();
+            let mut fresh_hull = Hull::default();
+            fresh.carve_serial(&refs, &mut fresh_hull).unwrap();
+            prop_assert!(hull_contents(&hull) == hull_contents(&fresh_hull), "reused carve differs from a fresh one");
+        }
+    }
+}

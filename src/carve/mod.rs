@@ -113,22 +113,42 @@ impl std::ops::AddAssign for CarveStats {
     }
 }
 
-/// Local occupancy of one top cell: `t × t` rows of `t ≤ 64` bits.
+/// Local occupancy of one top cell: `t × t` rows (`z · t + y`) of `t ≤ 64`
+/// bits, and which rows hold any (bit `r` of `written`), so clearing and
+/// copying out touch those rows only.
 #[derive(Clone, Default)]
 struct LocalCube {
     rows: Vec<u64>,
+    written: Vec<u64>,
     any: bool,
 }
 
 impl LocalCube {
-    /// Clears the rows on the cube's first voxel of this carve.
+    /// Clears what the last carve wrote, on the cube's first voxel of this one.
     #[inline]
     fn ready(&mut self, t: usize) {
         if !self.any {
-            self.rows.clear();
-            self.rows.resize(t * t, 0);
+            if self.rows.len() != t * t {
+                self.rows = vec![0; t * t];
+                self.written = vec![0; (t * t).div_ceil(64)];
+            } else {
+                for (w, word) in self.written.iter_mut().enumerate() {
+                    let mut bits = std::mem::take(word);
+                    while bits != 0 {
+                        self.rows[w * 64 + bits.trailing_zeros() as usize] = 0;
+                        bits &= bits - 1;
+                    }
+                }
+            }
             self.any = true;
         }
+    }
+
+    /// ORs `bits` into row `r`.
+    #[inline]
+    fn or(&mut self, r: usize, bits: u64) {
+        self.rows[r] |= bits;
+        self.written[r / 64] |= 1 << (r % 64);
     }
 }
 
@@ -708,7 +728,7 @@ impl<'a> Ctx<'a> {
             let pair = (alive >> (2 * yz + 4 * row)) & 3;
             if pair != 0 {
                 let r = (at[2] + row - top[2]) * t + (at[1] + yz - top[1]);
-                cube.rows[r] |= (pair as u64) << x0;
+                cube.or(r, (pair as u64) << x0);
             }
         }
     }
@@ -800,11 +820,10 @@ impl<'a> Ctx<'a> {
                 rejected |= (!any as u8) << i;
                 accepted |= ((any & all) as u8) << i;
             }
-            let mut done = rejected | accepted;
-            while done != 0 {
-                let i = done.trailing_zeros() as usize;
-                done &= done - 1;
-                unres[i] &= !bit;
+            // Without branches: which lanes are done is unpredictable.
+            let done = rejected | accepted;
+            for (i, u) in unres.iter_mut().enumerate() {
+                *u &= !(bit * ((done >> i) & 1) as u64);
             }
             if rejected != 0 {
                 *hint = cam;
@@ -842,7 +861,7 @@ impl<'a> Ctx<'a> {
         };
         for z in at[2]..end[2] {
             for y in at[1]..end[1] {
-                cube.rows[(z - top[2]) * t + (y - top[1])] |= bits;
+                cube.or((z - top[2]) * t + (y - top[1]), bits);
             }
         }
     }
@@ -868,8 +887,6 @@ struct TopCell<'a> {
 impl Hull {
     fn assemble(&mut self, grid: &Grid, t: usize, cells: &[[usize; 3]], cubes: &[LocalCube]) {
         self.grid = Some(*grid);
-        self.surface_mm.clear();
-        self.surface_idx.clear();
         self.occupied = 0;
         // Bounding box of the non-empty top cells.
         let mut lo = [usize::MAX; 3];
@@ -883,6 +900,8 @@ impl Hull {
             }
         }
         if lo[0] == usize::MAX {
+            self.surface_mm.clear();
+            self.surface_idx.clear();
             self.origin = [0; 3];
             self.ny = 0;
             self.nz = 0;
@@ -907,13 +926,15 @@ impl Hull {
             }
             let word = (c[0] - ox) / 64;
             let shift = (c[0] - ox) % 64;
-            for z in 0..t.min(grid.dims[2] - c[2]) {
-                for y in 0..t.min(grid.dims[1] - c[1]) {
-                    let bits = cube.rows[z * t + y];
-                    if bits != 0 {
-                        let row = (c[2] + z - lo[2]) * self.ny + (c[1] + y - lo[1]);
-                        self.occ[row * self.words + word] |= bits << shift;
-                    }
+            // Rows beyond the grid are never written.
+            for (w, bits) in cube.written.iter().enumerate() {
+                let mut bits = *bits;
+                while bits != 0 {
+                    let r = w * 64 + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let (z, y) = (r / t, r % t);
+                    let row = (c[2] + z - lo[2]) * self.ny + (c[1] + y - lo[1]);
+                    self.occ[row * self.words + word] |= cube.rows[r] << shift;
                 }
             }
         }
@@ -922,13 +943,28 @@ impl Hull {
 
     /// Marks the surface (occupied with an empty 6-neighbour), counts the
     /// occupied voxels and sorts the surface voxels into the block index.
-    /// Rows without occupied voxels (most of the box) are skipped.
+    /// Rows without occupied voxels (most of the box) are skipped; the
+    /// blocks are counted in the same pass.
     fn extract_surface(&mut self, grid: &Grid) {
         let w = self.words;
         let (ny, nz) = (self.ny, self.nz);
         self.surf.clear();
         self.surf.resize(self.occ.len(), 0);
         self.surface_rows.clear();
+        // Block index: `BLOCK`³ voxels per block; a block is 8 voxels along
+        // x, one byte of a row's word.
+        const _: () = assert!(BLOCK == 8);
+        let bd = [
+            (w * 64).div_ceil(BLOCK),
+            ny.div_ceil(BLOCK),
+            nz.div_ceil(BLOCK),
+        ];
+        self.block_dims = bd;
+        let nb = bd[0] * bd[1] * bd[2];
+        self.block_start.clear();
+        self.block_start.resize(nb + 1, 0);
+        // The first block of row (y, z), plus one (counts go one ahead for the prefix sum).
+        let row_block = |y: usize, z: usize| ((z / BLOCK) * bd[1] + y / BLOCK) * bd[0];
         let occ = &self.occ;
         let mut occupied = 0u64;
         self.zero.clear();
@@ -956,6 +992,7 @@ impl Hull {
                     row(y, z, 0, 1),
                 );
                 let surf = &mut self.surf[r * w..(r + 1) * w];
+                let counts = &mut self.block_start[row_block(y, z) + 1..];
                 let mut any = 0u64;
                 for x in 0..w {
                     let m = me[x];
@@ -971,6 +1008,11 @@ impl Hull {
                     let s = m & !interior;
                     surf[x] = s;
                     any |= s;
+                    if s != 0 {
+                        for (k, byte) in s.to_le_bytes().into_iter().enumerate() {
+                            counts[x * 8 + k] += POP8[byte as usize] as u32;
+                        }
+                    }
                 }
                 if any != 0 {
                     self.surface_rows.push(r as u32);
@@ -978,37 +1020,11 @@ impl Hull {
             }
         }
         self.occupied = occupied;
-        // Block index: count per block, prefix sums, then place points.
-        let bd = [
-            (w * 64).div_ceil(BLOCK),
-            self.ny.div_ceil(BLOCK),
-            self.nz.div_ceil(BLOCK),
-        ];
-        self.block_dims = bd;
-        let nb = bd[0] * bd[1] * bd[2];
-        self.block_start.clear();
-        self.block_start.resize(nb + 1, 0);
-        let block_of =
-            |x: usize, y: usize, z: usize| ((z / BLOCK) * bd[1] + y / BLOCK) * bd[0] + x / BLOCK;
-        // A block is 8 voxels along x: one byte of a row's word.
-        const _: () = assert!(BLOCK == 8);
-        for &r in &self.surface_rows {
-            let r = r as usize;
-            let (y, z) = (r % ny, r / ny);
-            let first = block_of(0, y, z) + 1;
-            for xw in 0..w {
-                let bits = self.surf[r * w + xw];
-                if bits == 0 {
-                    continue;
-                }
-                for (k, byte) in bits.to_le_bytes().into_iter().enumerate() {
-                    self.block_start[first + xw * 8 + k] += POP8[byte as usize] as u32;
-                }
-            }
-        }
         for i in 0..nb {
             self.block_start[i + 1] += self.block_start[i];
         }
+        // Every slot below `total` is written below: resizing (not clearing
+        // first) fills only what the last frame's surface did not reach.
         let total = self.block_start[nb] as usize;
         self.surface_mm.resize(total, Vec3::ZERO);
         self.surface_idx.resize(total, [0; 3]);
@@ -1018,16 +1034,21 @@ impl Hull {
         for &r in &self.surface_rows {
             let r = r as usize;
             let (y, z) = (r % ny, r / ny);
+            let (gj, gk) = (o[1] + y, o[2] + z);
+            // The y and z of `grid.centre`, computed once per row.
+            let yz = grid.centre(0, gj, gk).as_vec3();
+            let fill = &mut self.fill[row_block(y, z)..];
             for xw in 0..w {
                 let mut bits = self.surf[r * w + xw];
                 while bits != 0 {
                     let b = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     let x = xw * 64 + b;
-                    let slot = &mut self.fill[block_of(x, y, z)];
-                    let (gi, gj, gk) = (o[0] + x, o[1] + y, o[2] + z);
+                    let slot = &mut fill[x / BLOCK];
+                    let gi = o[0] + x;
+                    let px = (grid.min_mm.x + (gi as f64 + 0.5) * grid.voxel_mm) as f32;
                     self.surface_idx[*slot as usize] = [gi as u16, gj as u16, gk as u16];
-                    self.surface_mm[*slot as usize] = grid.centre(gi, gj, gk).as_vec3();
+                    self.surface_mm[*slot as usize] = Vec3::new(px, yz.y, yz.z);
                     *slot += 1;
                 }
             }
