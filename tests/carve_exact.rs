@@ -196,8 +196,11 @@ fn shifted(s: &Silhouette, du: usize, dv: usize) -> Silhouette {
 }
 
 /// Everything a carve returns, in an order that does not depend on the
-/// block index: occupied voxels, surface voxels with their centres.
-fn hull_contents(h: &Hull) -> (Vec<[usize; 3]>, Vec<([u16; 3], [u32; 3])>, u64) {
+/// block index: occupied voxels, surface voxels with their centres' bits,
+/// and the occupied count.
+type HullContents = (Vec<[usize; 3]>, Vec<([u16; 3], [u32; 3])>, u64);
+
+fn hull_contents(h: &Hull) -> HullContents {
     let mut occ = h.occupied_voxels();
     occ.sort();
     let mut surf: Vec<([u16; 3], [u32; 3])> = h
