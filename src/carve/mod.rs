@@ -161,7 +161,7 @@ pub struct Carver {
     tolerate: u32,
     rule: CarveRule,
     top_cells: Vec<[usize; 3]>,
-    /// Per top cell and camera: footprint radius and Jacobian bound.
+    /// Per top cell and camera: footprint radius and lens deviation bound.
     bounds: CellBounds,
     /// Per camera, the dilated silhouette of each footprint radius it needs.
     masks: Vec<Vec<TileMask>>,
@@ -294,18 +294,18 @@ impl Carver {
         let n = projectors.len();
         let mut bounds = CellBounds {
             radius: Vec::with_capacity(top_cells.len() * n),
-            lip: Vec::with_capacity(top_cells.len() * n),
+            dev: Vec::with_capacity(top_cells.len() * n),
         };
         let mut needed = vec![0u64; n];
         for at in &top_cells {
-            let (radius, lip) = cell_bounds(&grid, &projectors, t, rule, *at);
+            let (radius, dev) = cell_bounds(&grid, &projectors, t, rule, *at);
             for (c, r) in radius[..n].iter().enumerate() {
                 if *r != UNBOUNDED {
                     needed[c] |= 1 << r;
                 }
             }
             bounds.radius.extend_from_slice(&radius[..n]);
-            bounds.lip.extend_from_slice(&lip[..n]);
+            bounds.dev.extend_from_slice(&dev[..n]);
         }
         let masks = projectors
             .iter()
@@ -485,14 +485,15 @@ pub(crate) const UNBOUNDED: u8 = u8::MAX;
 pub const MAX_RADIUS_PX: f32 = 31.0;
 
 /// Per top cell and camera (cells in the carver's order, `cameras` entries
-/// each): the footprint radius in whole pixels and the Jacobian bound.
+/// each): the footprint radius in whole pixels and the bound on the lens
+/// distortion's Jacobian minus the identity (the children's rectangles use it).
 struct CellBounds {
     radius: Vec<u8>,
-    lip: Vec<f32>,
+    dev: Vec<f32>,
 }
 
-/// The footprint radius `R` of a top cell in each camera and its distortion
-/// Jacobian bound. A camera keeps a voxel of the cell when some foreground
+/// The footprint radius `R` of a top cell in each camera and its lens
+/// deviation bound (see [`CellBounds`]). A camera keeps a voxel of the cell when some foreground
 /// pixel lies in the `(2R + 1)²` box around the pixel of its centre: `R` is
 /// the cube's footprint radius plus the rule's margin, in pixels, rounded to
 /// the nearest whole pixel (a pixel whose centre lies within the radius of
@@ -512,16 +513,16 @@ pub(crate) fn cell_bounds(
     };
     let (c, h) = top_cell_box(grid, t, at);
     let mut radius = [UNBOUNDED; 64];
-    let mut lip = [1.0f32; 64];
+    let mut dev = [0.0f32; 64];
     for (cam, p) in proj.iter().enumerate() {
         let (kpx, l) = p.top_bounds(c, h, cube_half);
         let r = (kpx + margin + 0.5 + F32_SLACK_PX).floor();
         if r.is_finite() && l.is_finite() && r <= MAX_RADIUS_PX {
             radius[cam] = r as u8;
-            lip[cam] = l;
+            dev[cam] = l;
         }
     }
-    (radius, lip)
+    (radius, dev)
 }
 
 struct Ctx<'a> {
@@ -593,7 +594,7 @@ impl<'a> Ctx<'a> {
         let t = self.t;
         let n = self.proj.len();
         let radius = &self.bounds.radius[idx * n..(idx + 1) * n];
-        let lip = &self.bounds.lip[idx * n..(idx + 1) * n];
+        let dev = &self.bounds.dev[idx * n..(idx + 1) * n];
         let (centre, half) = top_cell_box(self.grid, t, at);
         // A camera that cannot bound this cell's voxels does not carve them.
         let mut cams = cams;
@@ -643,7 +644,7 @@ impl<'a> Ctx<'a> {
             return;
         }
         let mut hint = unresolved.trailing_zeros() as usize;
-        let cell = TopCell { radius, lip };
+        let cell = TopCell { radius, dev };
         self.descend(at, at, t, unresolved, misses, &cell, cube, &mut hint, stats);
     }
 
@@ -783,7 +784,7 @@ impl<'a> Ctx<'a> {
         let v = self.grid.voxel_mm;
         let off = (h as f64 - 1.0) * 0.5 * v;
         let first = self.grid.centre(at[0], at[1], at[2]) + DVec3::splat(off);
-        let half = ((h as f64 - 1.0) * v * 3f64.sqrt() * 0.5) as f32;
+        let half_edge = ((h as f64 - 1.0) * v * 0.5) as f32;
         let level = h.trailing_zeros() as usize;
         let mut order = unresolved;
         let mut next = (order & (1 << *hint) != 0).then_some(*hint);
@@ -801,7 +802,7 @@ impl<'a> Ctx<'a> {
             // second slack covers the leaves' own f32 rounding). The camera
             // rejects a child when no pixel of it is set in the dilated
             // mask, and accepts it when every one is.
-            let rects = self.proj[cam].rects8(&sib, half, 2.0 * F32_SLACK_PX, cell.lip[cam]);
+            let rects = self.proj[cam].rects8(&sib, half_edge, 2.0 * F32_SLACK_PX, cell.dev[cam]);
             let (mut rejected, mut accepted) = (0u8, 0u8);
             let mut lanes = alive & rects.ok;
             while lanes != 0 {
@@ -881,7 +882,7 @@ const POP8: [u8; 256] = {
 /// The per-camera bounds of the top cell being carved.
 struct TopCell<'a> {
     radius: &'a [u8],
-    lip: &'a [f32],
+    dev: &'a [f32],
 }
 
 impl Hull {

@@ -21,6 +21,9 @@ pub struct CamProjector {
     /// `lipschitz[i]`: bound on the spectral norm of the distortion's Jacobian
     /// over the disk of squared radius `(i + 1) / lipschitz_inv_step` (non-decreasing).
     lipschitz: Vec<f64>,
+    /// `deviation[i]`: the same for the Jacobian minus the identity (how far
+    /// the lens is from none there), same disks.
+    deviation: Vec<f64>,
     lipschitz_inv_step: f64,
     /// Pixels per unit of distorted normalised coordinates (an upper bound).
     pixel_scale: f64,
@@ -41,7 +44,13 @@ struct F32Cam {
     skew: f32,
     k: [f32; 5],
     max_r2: f32,
-    pixel_scale: f32,
+    /// `|skew|`.
+    abs_skew: f32,
+    /// Columns of the rotation camera-from-world (`cols[j]` is world axis `j`
+    /// in the camera frame), and `Σ_j |R_2j|`: how far a box offset can move
+    /// a point along the optical axis per mm of its half-edge.
+    cols: [[f32; 3]; 3],
+    az: f32,
     /// The lens has tangential terms (`k[2]`, `k[3]`).
     tangential: bool,
 }
@@ -83,9 +92,9 @@ pub struct Siblings {
 /// Parameters of [`CamProjector::rects8`].
 #[derive(Clone, Copy)]
 struct RectParams {
-    half: f32,
+    half_edge: f32,
     extra_px: f32,
-    lipschitz: f32,
+    deviation: f32,
 }
 
 /// The eight-lane projection, written over fixed arrays so the compiler
@@ -103,33 +112,50 @@ fn rects8_kernel<const TAN: bool>(c: &F32Cam, s: &Siblings, p: &RectParams) -> R
         z[i] = s.c0[2] + b[0] * s.sx[2] + b[1] * s.sy[2] + b[2] * s.sz[2];
     }
     let mut out = Rects8::default();
-    let scale = p.lipschitz * c.pixel_scale;
+    let a = p.half_edge;
     let mut ok = [0u32; 8];
     for i in 0..8 {
         let inv = 1.0 / z[i];
-        let eps = p.half * inv;
         let nx = x[i] * inv;
         let ny = y[i] * inv;
         let n2 = nx * nx + ny * ny;
-        let nr = eps * (1.0 + 0.5 * n2) * (1.0 + 2.0 * eps);
-        let q = 2.0 * (n2 + nr * nr);
+        // A point of the box is the centre plus δ = R d, |d_j| ≤ a (world
+        // axes). Its normalised x moves by (δx − nx δz) / (z + δz): at most
+        // a Σ_j |R_0j − nx R_2j| over z − a Σ_j |R_2j|; likewise y.
+        let mut ax = 0.0;
+        let mut ay = 0.0;
+        for col in &c.cols {
+            ax += (col[0] - nx * col[2]).abs();
+            ay += (col[1] - ny * col[2]).abs();
+        }
+        let zmin = z[i] - a * c.az;
+        let k = a / zmin;
+        let ex = k * ax;
+        let ey = k * ay;
+        let e1 = ex + ey;
+        let q = 2.0 * (n2 + e1 * e1);
         // Distortion (OpenCV), then intrinsics.
         let radial = 1.0 + n2 * (c.k[0] + n2 * (c.k[1] + n2 * c.k[4]));
         let (dx, dy) = distort::<TAN>(c, nx, ny, n2, radial);
         let u = c.fx * dx + c.skew * dy + c.cx;
         let v = c.fy * dy + c.cy;
-        let r = scale * nr + p.extra_px;
-        let good = (z[i] > 1.0)
-            & (eps <= 0.5)
+        // The lens moves the distorted point by the offset plus at most
+        // `deviation` times its length (≤ e1) each way.
+        let ddx = ex + p.deviation * e1;
+        let ddy = ey + p.deviation * e1;
+        let hu = c.fx * ddx + c.abs_skew * ddy + p.extra_px;
+        let hv = c.fy * ddy + p.extra_px;
+        let good = (zmin > 1.0)
             & (q <= c.max_r2)
-            & (r < 1e5)
+            & (hu < 1e5)
+            & (hv < 1e5)
             & (u.abs() < 1e5)
             & (v.abs() < 1e5);
         ok[i] = good as u32;
-        out.u0[i] = floor_f32(u - r + 0.5);
-        out.u1[i] = floor_f32(u + r + 0.5);
-        out.v0[i] = floor_f32(v - r + 0.5);
-        out.v1[i] = floor_f32(v + r + 0.5);
+        out.u0[i] = floor_f32(u - hu + 0.5);
+        out.u1[i] = floor_f32(u + hu + 0.5);
+        out.v0[i] = floor_f32(v - hv + 0.5);
+        out.v1[i] = floor_f32(v + hv + 0.5);
     }
     for (i, o) in ok.iter().enumerate() {
         out.ok |= (*o as u8) << i;
@@ -272,11 +298,13 @@ impl CamProjector {
         let max_r2 = cam.max_normalised_r2();
         let has_dist = !i.distortion.is_zero();
         let r2_max = if max_r2.is_finite() { max_r2 } else { 1.0 };
-        let (lipschitz, step) = if has_dist {
+        let (lipschitz, deviation, step) = if has_dist {
             jacobian_bounds(&i.distortion, r2_max)
         } else {
-            (vec![1.0], f64::INFINITY)
+            (vec![1.0], vec![0.0], f64::INFINITY)
         };
+        let rot = cam.camera_from_world.rotation;
+        let col = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32];
         Self {
             rot: cam.camera_from_world.rotation,
             trans: cam.camera_from_world.translation,
@@ -289,6 +317,7 @@ impl CamProjector {
             has_dist,
             max_r2,
             lipschitz,
+            deviation,
             lipschitz_inv_step: 1.0 / step,
             pixel_scale: i.fx.max(i.fy) + i.skew.abs(),
             width: i.width as i64,
@@ -311,7 +340,11 @@ impl CamProjector {
                 } else {
                     f32::MAX
                 },
-                pixel_scale: (i.fx.max(i.fy) + i.skew.abs()) as f32,
+                abs_skew: i.skew.abs() as f32,
+                cols: [col(rot.x_axis), col(rot.y_axis), col(rot.z_axis)],
+                // Rounded up, as it bounds a distance.
+                az: ((rot.x_axis.z.abs() + rot.y_axis.z.abs() + rot.z_axis.z.abs()) * (1.0 + 1e-6))
+                    as f32,
                 tangential: i.distortion.p1 != 0.0 || i.distortion.p2 != 0.0,
             },
             avx2: avx2_available(),
@@ -350,17 +383,20 @@ impl CamProjector {
     }
 
     /// Pixel rectangles of the eight siblings: each holds the pixel of every
-    /// point within `half` mm of its centre, its radius grown by `extra_px`
-    /// pixels, using the distortion Jacobian bound `lipschitz` of the region
-    /// they lie in. Lanes the camera cannot bound (too close, beyond the lens
-    /// model) are clear in `ok`. Written over fixed arrays so the compiler
-    /// vectorises it.
+    /// point of the axis-aligned box of half-edge `half_edge` mm around its
+    /// centre, grown by `extra_px` pixels each way, given `deviation`, a bound
+    /// on the distortion Jacobian minus the identity over the region they
+    /// lie in. The bound follows the box (not its circumsphere) through the
+    /// rotation and perspective exactly, so each side is as tight as the
+    /// camera's view of the box allows. Lanes the camera cannot bound (too
+    /// close, beyond the lens model) are clear in `ok`. Written over fixed
+    /// arrays so the compiler vectorises it.
     #[inline]
-    pub fn rects8(&self, s: &Siblings, half: f32, extra_px: f32, lipschitz: f32) -> Rects8 {
+    pub fn rects8(&self, s: &Siblings, half_edge: f32, extra_px: f32, deviation: f32) -> Rects8 {
         let p = RectParams {
-            half,
+            half_edge,
             extra_px,
-            lipschitz,
+            deviation,
         };
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
@@ -490,8 +526,9 @@ impl CamProjector {
 
     /// Bounds that hold for every voxel of a top cell (`centre` ± `half`):
     /// the voxel footprint radius in pixels (0 when `cube_half` is 0, `∞`
-    /// when the box is too close or leaves the lens model) and the
-    /// distortion Jacobian bound over the disk the box reaches.
+    /// when the box is too close or leaves the lens model) and the bound on
+    /// the distortion Jacobian minus the identity over the disk the box's
+    /// voxel centres reach (for [`Self::rects8`]).
     pub fn top_bounds(&self, centre: DVec3, half: f64, cube_half: f64) -> (f32, f32) {
         let c = self.rot * centre + self.trans;
         let zmin = c.z - half - cube_half;
@@ -499,26 +536,27 @@ impl CamProjector {
             return (f32::INFINITY, f32::INFINITY);
         }
         let nb = ((c.x * c.x + c.y * c.y).sqrt() + half) / zmin;
-        let lip_at = |reach2: f64| -> f64 {
-            let li = ((reach2 * self.lipschitz_inv_step) as usize).min(self.lipschitz.len() - 1);
-            self.lipschitz[li]
+        let ring = |reach2: f64| -> usize {
+            if reach2 > self.max_r2 {
+                usize::MAX
+            } else {
+                (reach2 * self.lipschitz_inv_step) as usize
+            }
         };
-        let lip = if nb * nb > self.max_r2 {
-            self.lipschitz[self.lipschitz.len() - 1]
-        } else {
-            lip_at(nb * nb)
-        };
+        let lip_at = |reach2: f64| self.lipschitz[ring(reach2).min(self.lipschitz.len() - 1)];
+        let dev = self.deviation[ring(nb * nb).min(self.deviation.len() - 1)];
+        let dev = (dev * 1.0001 + 1e-6) as f32;
         if cube_half == 0.0 {
-            return (0.0, lip as f32 * 1.0001);
+            return (0.0, dev);
         }
         let nr = cube_half * (1.0 + nb * nb).sqrt() / zmin;
         let reach2 = (nb + nr) * (nb + nr);
         if reach2 > self.max_r2 {
-            return (f32::INFINITY, lip as f32 * 1.0001);
+            return (f32::INFINITY, dev);
         }
         (
             (lip_at(reach2) * self.pixel_scale * nr * (1.0 + 1e-9)) as f32,
-            lip as f32 * 1.0001,
+            dev,
         )
     }
 
@@ -582,28 +620,34 @@ impl CamProjector {
 /// up to squared radius `r2_max`: entry `i` covers squared radius
 /// `(i + 1) · step`. Sampled on a polar grid with a 2 % margin (the Jacobian
 /// is smooth), and non-decreasing.
-fn jacobian_bounds(d: &Distortion, r2_max: f64) -> (Vec<f64>, f64) {
+fn jacobian_bounds(d: &Distortion, r2_max: f64) -> (Vec<f64>, Vec<f64>, f64) {
     let rings = 1024;
     let step = r2_max / rings as f64;
-    let mut out = Vec::with_capacity(rings + 1);
-    let mut worst = 0.0f64;
+    let mut lip = Vec::with_capacity(rings + 1);
+    let mut dev = Vec::with_capacity(rings + 1);
+    let (mut worst, mut worst_dev) = (0.0f64, 0.0f64);
     let spokes = 72;
+    // Spectral norm of the 2×2 matrix with columns (a11, a21), (a12, a22).
+    let norm = |a11: f64, a21: f64, a12: f64, a22: f64| {
+        let s1 = a11 * a11 + a12 * a12 + a21 * a21 + a22 * a22;
+        let det = a11 * a22 - a12 * a21;
+        let disc = (s1 * s1 - 4.0 * det * det).max(0.0).sqrt();
+        ((s1 + disc) / 2.0).sqrt()
+    };
     for i in 0..=rings {
         let r = (step * (i as f64 + 1.0)).sqrt();
         for k in 0..spokes {
             let a = std::f64::consts::TAU * k as f64 / spokes as f64;
             let (cx, cy) = d.jacobian(DVec2::new(r * a.cos(), r * a.sin()));
-            // Spectral norm of the 2×2 [cx cy].
-            let (a11, a21, a12, a22) = (cx.x, cx.y, cy.x, cy.y);
-            let s1 = a11 * a11 + a12 * a12 + a21 * a21 + a22 * a22;
-            let det = a11 * a22 - a12 * a21;
-            let disc = (s1 * s1 - 4.0 * det * det).max(0.0).sqrt();
-            let sigma = ((s1 + disc) / 2.0).sqrt();
-            worst = worst.max(sigma);
+            worst = worst.max(norm(cx.x, cx.y, cy.x, cy.y));
+            worst_dev = worst_dev.max(norm(cx.x - 1.0, cx.y, cy.x, cy.y - 1.0));
         }
-        out.push(worst * 1.02);
+        lip.push(worst * 1.02);
+        // The sampled maximum, with the same relative allowance between
+        // spokes and an absolute one for a lens that is nearly none.
+        dev.push(worst_dev * 1.02 + 1e-4);
     }
-    (out, step)
+    (lip, dev, step)
 }
 
 #[cfg(test)]
@@ -640,13 +684,13 @@ mod tests {
             );
             let sib = p.siblings(c, 1 << rng.below(5), 5.0);
             let params = RectParams {
-                half: if rng.below(4) == 0 {
+                half_edge: if rng.below(4) == 0 {
                     0.0
                 } else {
-                    rng.range(0.0, 80.0) as f32
+                    rng.range(0.0, 50.0) as f32
                 },
                 extra_px: 0.02,
-                lipschitz: 1.01,
+                deviation: rng.range(0.0, 0.2) as f32,
             };
             let generic = rects8_kernel::<true>(&p.f32s, &sib, &params);
             let centres = centres8_kernel::<true>(&p.f32s, &sib);
@@ -685,10 +729,93 @@ mod tests {
                 }
             }
             assert_eq!(
-                p.rects8(&sib, params.half, params.extra_px, params.lipschitz),
+                p.rects8(&sib, params.half_edge, params.extra_px, params.deviation),
                 generic
             );
         }
+    }
+
+    /// Each sibling's rectangle holds the pixel of every point of its box
+    /// (corners first: the box's extremes are there), for strongly
+    /// distorted lenses, with skew, seen from anywhere around the volume.
+    #[test]
+    fn rects8_hold_every_point_of_each_box() {
+        let mut rng = Rng::new(17);
+        let mut checked = 0u64;
+        for trial in 0..60 {
+            let intr = Intrinsics {
+                width: 648,
+                height: 490,
+                fx: rng.range(300.0, 900.0),
+                fy: rng.range(300.0, 900.0),
+                cx: rng.range(280.0, 360.0),
+                cy: rng.range(200.0, 290.0),
+                skew: if trial % 3 == 0 {
+                    rng.range(-3.0, 3.0)
+                } else {
+                    0.0
+                },
+                distortion: Distortion::from_array([
+                    rng.range(-0.3, 0.15),
+                    rng.range(-0.05, 0.08),
+                    rng.range(-0.004, 0.004),
+                    rng.range(-0.004, 0.004),
+                    rng.range(-0.01, 0.01),
+                ]),
+            };
+            let eye = DVec3::new(rng.normal(), rng.normal(), rng.normal().abs() * 0.5 + 0.1)
+                .normalize()
+                * rng.range(2500.0, 4500.0);
+            let cam = Camera::look_at("c", intr, eye, DVec3::new(0.0, 0.0, 1000.0));
+            let p = CamProjector::new(&cam);
+            for _ in 0..60 {
+                let c = DVec3::new(
+                    rng.range(-1000.0, 1000.0),
+                    rng.range(-1000.0, 1000.0),
+                    rng.range(0.0, 2200.0),
+                );
+                let child = 1usize << rng.below(5);
+                let voxel = rng.range(2.0, 20.0);
+                let sib = p.siblings(c, child, voxel);
+                let a = (child as f64 - 1.0) * voxel * 0.5;
+                let step = child as f64 * voxel;
+                // The deviation bound of a box holding all eight siblings.
+                let all = c + DVec3::splat(step * 0.5);
+                let (_, dev) = p.top_bounds(all, (step * 0.5 + a) * 3f64.sqrt(), 0.0);
+                if !dev.is_finite() {
+                    continue;
+                }
+                let rects = p.rects8(&sib, a as f32, 0.02, dev);
+                for (i, b) in CHILD_BITS.iter().enumerate() {
+                    if rects.ok & (1 << i) == 0 {
+                        continue;
+                    }
+                    let [u0, u1, v0, v1] = rects.get(i);
+                    let centre = c + DVec3::new(b[0] as f64, b[1] as f64, b[2] as f64) * step;
+                    for k in 0..16 {
+                        let d = if k < 8 {
+                            DVec3::new(
+                                if k & 1 == 0 { -a } else { a },
+                                if k & 2 == 0 { -a } else { a },
+                                if k & 4 == 0 { -a } else { a },
+                            )
+                        } else {
+                            DVec3::new(rng.range(-a, a), rng.range(-a, a), rng.range(-a, a))
+                        };
+                        if let Some((u, v)) = p.pixel(centre + d) {
+                            checked += 1;
+                            assert!(
+                                (u0 as i64..=u1 as i64).contains(&u)
+                                    && (v0 as i64..=v1 as i64).contains(&v),
+                                "trial {trial}: box point -> ({u}, {v}) outside {:?}",
+                                [u0, u1, v0, v1]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 100_000, "{checked} points checked");
     }
 
     #[test]
