@@ -228,11 +228,12 @@ pub async fn record(
             let _ = tx.try_send(ToWriter::Log(v));
         }
     }
-    let seconds = started.elapsed().as_secs_f64();
     // Stop the pulses, then take the framesets of pulses already fired:
     // their frames are still on the way (cameras, barrier, queues). The
     // barrier sends each by its deadline, so once nothing has come for two
-    // deadlines and three periods it holds nothing more.
+    // deadlines and three periods it holds nothing more. No new frames come,
+    // so these wait for the writer (up to a second each) instead of being
+    // dropped when its queue is full.
     let mut capture = capture;
     let trigger_err = capture.stop_trigger().await.err();
     let mut after_limit = 0u64;
@@ -252,13 +253,21 @@ pub async fn record(
                 after_limit += 1;
                 continue;
             }
-            match tx.try_send(ToWriter::Set(fs)) {
+            match tx.send_timeout(ToWriter::Set(fs), Duration::from_secs(1)) {
                 Ok(()) => accepted += 1,
-                Err(crossbeam_channel::TrySendError::Full(_)) => writer_drops += 1,
-                Err(crossbeam_channel::TrySendError::Disconnected(_)) => break,
+                Err(crossbeam_channel::SendTimeoutError::Timeout(_)) => {
+                    if writer_drops == 0 {
+                        tracing::warn!(
+                            "recorder behind: frameset dropped after the stop (further drops are counted)"
+                        );
+                    }
+                    writer_drops += 1;
+                }
+                Err(crossbeam_channel::SendTimeoutError::Disconnected(_)) => break,
             }
         }
     }
+    let seconds = started.elapsed().as_secs_f64();
     let link_status = capture.link.borrow().clone();
     let link_counts = capture.link_counters.snapshot();
     let barrier_drops = capture.dropped_framesets.load(Ordering::Relaxed);
