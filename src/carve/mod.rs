@@ -495,10 +495,10 @@ struct CellBounds {
 /// The footprint radius `R` of a top cell in each camera and its lens
 /// deviation bound (see [`CellBounds`]). A camera keeps a voxel of the cell
 /// when some foreground pixel lies in the `(2R + 1)²` box around the pixel
-/// of its centre: `R` is
-/// the cube's footprint radius plus the rule's margin, in pixels, rounded to
-/// the nearest whole pixel (a pixel whose centre lies within the radius of
-/// the projected centre is in the box). The centre rule has `R = 0`.
+/// of its centre: `R` is the cube's footprint radius plus the rule's margin,
+/// in pixels, rounded to the nearest whole pixel (a pixel whose centre lies
+/// within the radius of the projected centre is in the box). The centre
+/// rule has `R = 0`.
 pub(crate) fn cell_bounds(
     grid: &Grid,
     proj: &[CamProjector],
