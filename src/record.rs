@@ -80,6 +80,14 @@ enum ToWriter {
     Log(serde_json::Value),
 }
 
+/// Counts a frameset the writer had no room for, logging the first.
+fn writer_dropped(drops: &mut u64) {
+    if *drops == 0 {
+        tracing::warn!("recorder behind the cameras: frameset dropped (further drops are counted)");
+    }
+    *drops += 1;
+}
+
 /// Records until the limit, `shutdown`, or an error.
 pub async fn record(
     cfg: &Config,
@@ -207,14 +215,7 @@ pub async fn record(
         if let Some(fs) = got {
             match tx.try_send(ToWriter::Set(fs)) {
                 Ok(()) => accepted += 1,
-                Err(crossbeam_channel::TrySendError::Full(_)) => {
-                    if writer_drops == 0 {
-                        tracing::warn!(
-                            "recorder behind the cameras: frameset dropped (further drops are counted)"
-                        );
-                    }
-                    writer_drops += 1;
-                }
+                Err(crossbeam_channel::TrySendError::Full(_)) => writer_dropped(&mut writer_drops),
                 Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
                     stopped_by = "write-error".into();
                     break;
@@ -256,12 +257,7 @@ pub async fn record(
             match tx.send_timeout(ToWriter::Set(fs), Duration::from_secs(1)) {
                 Ok(()) => accepted += 1,
                 Err(crossbeam_channel::SendTimeoutError::Timeout(_)) => {
-                    if writer_drops == 0 {
-                        tracing::warn!(
-                            "recorder behind: frameset dropped after the stop (further drops are counted)"
-                        );
-                    }
-                    writer_drops += 1;
+                    writer_dropped(&mut writer_drops)
                 }
                 Err(crossbeam_channel::SendTimeoutError::Disconnected(_)) => break,
             }
