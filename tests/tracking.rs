@@ -231,3 +231,98 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
     }
     panic!("the session ended before the displacement");
 }
+
+/// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512)
+/// keeps the points, weights and indices the closure form keeps, in the same
+/// order, on a real carved hull: capsules of every tilt, with and without
+/// the torso exclusion, every point and every third.
+#[test]
+fn the_capsule_gather_equals_the_closure_gather() {
+    use glam::Vec3;
+    use voxcap::reconstruct::{Reconstructor, background_from_session};
+    use voxcap::track::fitness::{Capsule, LocalPoints};
+    use voxcap_core::session::SessionReader;
+    let dir = tempfile::tempdir().unwrap();
+    let rig =
+        Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/paper16.toml")).unwrap();
+    let cfg = Config::embedded();
+    let s = dir.path().join("s");
+    common::render(&rig, "builtin:walk", 2, cfg.volume, &s);
+    let r = SessionReader::open(&s).unwrap();
+    let bg = background_from_session(&r, &cfg.raw.silhouette).unwrap();
+    let mut rec =
+        Reconstructor::new(&rig, &cfg.volume, &cfg.raw.silhouette, &cfg.raw.carve, bg).unwrap();
+    let (mut scratch, mut bufs) = (Vec::new(), vec![Vec::new(); rig.cameras.len()]);
+    let i = r.manifest().background_framesets as usize;
+    for (c, b) in bufs.iter_mut().enumerate() {
+        r.read_frame(i, c as u16, &mut scratch, b).unwrap();
+    }
+    let frames: Vec<Option<&[u8]>> = bufs.iter().map(|b| Some(b.as_slice())).collect();
+    let hull = rec.process(&frames).unwrap().clone();
+    let n = hull.surface_count();
+    assert!(n > 10_000, "a person's hull: {n} surface voxels");
+    let mut rng = voxcap_core::rng::Rng::new(3);
+    let claims: Vec<u8> = (0..n).map(|_| (rng.next_f64() < 0.3) as u8).collect();
+    let (mut fast, mut slow) = (LocalPoints::default(), LocalPoints::default());
+    let mut kept = 0;
+    for k in 0..60 {
+        let a = hull.surface_mm[rng.below(n as u64) as usize];
+        let dir = Vec3::new(
+            rng.normal() as f32,
+            rng.normal() as f32,
+            rng.normal() as f32,
+        )
+        .normalize();
+        let b = a + dir * rng.range(0.0, 500.0) as f32;
+        let lim = rng.range(20.0, 160.0) as f32;
+        let seg = b - a;
+        let torso = (k % 2 == 0).then(|| {
+            let s = a + Vec3::new(0.0, 0.0, -200.0);
+            (s, Vec3::Z, 130f32 * 130.0)
+        });
+        let cap = Capsule {
+            a,
+            seg,
+            inv_len2: 1.0 / seg.length_squared().max(1e-9),
+            lim2: lim * lim,
+            torso,
+        };
+        let centre = (a + b) * 0.5;
+        let radius = seg.length() * 0.5 + lim;
+        let stride = if k % 3 == 0 { 3 } else { 1 };
+        let claims = if k % 5 == 4 { &[][..] } else { &claims[..] };
+        fast.gather_capsule(
+            &hull,
+            centre,
+            radius,
+            (a, b, lim + 1.0),
+            stride,
+            claims,
+            0.25,
+            cap,
+        );
+        slow.gather_weighted(
+            &hull,
+            centre,
+            radius,
+            (a, b, lim + 1.0),
+            stride,
+            claims,
+            0.25,
+            |p: Vec3| {
+                let q = p - cap.a;
+                let t = (q.dot(cap.seg) * cap.inv_len2).clamp(0.0, 1.0);
+                let far = (q - cap.seg * t).length_squared() > cap.lim2;
+                let in_torso = cap.torso.is_some_and(|(s, d, r2)| {
+                    let w = p - s;
+                    let tt = w.dot(d);
+                    (tt > 0.0) & ((w - d * tt).length_squared() < r2)
+                });
+                far | in_torso
+            },
+        );
+        assert_eq!(fast, slow, "capsule {k}");
+        kept += fast.len();
+    }
+    assert!(kept > 10_000, "the capsules held points: {kept}");
+}

@@ -11,8 +11,58 @@
 use crate::carve::Hull;
 use glam::Vec3;
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+
+/// The region a limb's gather keeps: the points within `lim` (squared:
+/// `lim2`) of the segment from `a` along `seg`, outside the optional torso
+/// cylinder (start, unit axis, radius squared; open towards the top).
+#[derive(Clone, Copy, Debug)]
+pub struct Capsule {
+    pub a: Vec3,
+    pub seg: Vec3,
+    /// 1 / |seg|².
+    pub inv_len2: f32,
+    pub lim2: f32,
+    pub torso: Option<(Vec3, Vec3, f32)>,
+}
+
+impl Capsule {
+    /// Whether `p` lies outside the capsule or inside the torso.
+    #[inline(always)]
+    fn excludes(&self, p: Vec3) -> bool {
+        let q = p - self.a;
+        let t = (q.dot(self.seg) * self.inv_len2).clamp(0.0, 1.0);
+        let far = (q - self.seg * t).length_squared() > self.lim2;
+        let in_torso = self.torso.is_some_and(|(s, d, r2)| {
+            let w = p - s;
+            let tt = w.dot(d);
+            (tt > 0.0) & ((w - d * tt).length_squared() < r2)
+        });
+        far | in_torso
+    }
+}
+
+/// What one capsule gather keeps and how it weights it.
+struct GatherConsts {
+    anchor: Vec3,
+    /// The anchor's ball, radius squared.
+    r2: f32,
+    cap: Capsule,
+    stride: usize,
+    claimed_weight: f32,
+}
+
+/// Whether the CPU runs the 16-lane (AVX-512F) selection loops.
+#[cfg(target_arch = "x86_64")]
+static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+    std::env::var_os("VOXCAP_NO_AVX2").is_none()
+        && std::env::var_os("VOXCAP_NO_AVX512").is_none()
+        && std::arch::is_x86_feature_detected!("avx512f")
+});
+
 /// Surface points near one search, relative to an anchor, structure of arrays.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct LocalPoints {
     pub anchor: Vec3,
     x: Vec<f32>,
@@ -111,6 +161,77 @@ impl LocalPoints {
         });
     }
 
+    /// As [`Self::gather_weighted`] with the exclusion a [`Capsule`]: what
+    /// a limb search gathers. The same points in the same order as the
+    /// closure form, in 16 lanes where the CPU has AVX-512.
+    #[allow(clippy::too_many_arguments)]
+    pub fn gather_capsule(
+        &mut self,
+        hull: &Hull,
+        anchor: Vec3,
+        radius: f32,
+        near: (Vec3, Vec3, f32),
+        stride: usize,
+        claims: &[u8],
+        claimed_weight: f32,
+        cap: Capsule,
+    ) {
+        let k = GatherConsts {
+            anchor,
+            r2: radius * radius,
+            cap,
+            stride: stride.max(1),
+            claimed_weight,
+        };
+        let mut left = k.stride;
+        self.clear_for(anchor);
+        let (a, b, lim) = near;
+        hull.for_blocks_near_segment(a, b, lim, |first, pts| {
+            #[cfg(target_arch = "x86_64")]
+            if *AVX512 {
+                // SAFETY: AVX-512F was detected on this CPU (see `AVX512`),
+                // all the `target_feature` function requires.
+                unsafe { avx512::gather_run(self, first, pts, &k, claims, &mut left) };
+                return;
+            }
+            for (i, p) in pts.iter().enumerate() {
+                self.gather_one(first + i, *p, &k, claims, &mut left);
+            }
+        });
+    }
+
+    /// One point of [`Self::gather_capsule`] (the portable loop's body).
+    #[inline(always)]
+    fn gather_one(
+        &mut self,
+        gi: usize,
+        p: Vec3,
+        k: &GatherConsts,
+        claims: &[u8],
+        left: &mut usize,
+    ) {
+        let q = p - k.anchor;
+        let d2 = q.length_squared();
+        if d2 > k.r2 || k.cap.excludes(p) {
+            return;
+        }
+        *left -= 1;
+        if *left > 0 {
+            return;
+        }
+        *left = k.stride;
+        self.x.push(q.x);
+        self.y.push(q.y);
+        self.z.push(q.z);
+        self.d2.push(d2);
+        self.w.push(if claims.get(gi).copied().unwrap_or(0) != 0 {
+            k.claimed_weight
+        } else {
+            1.0
+        });
+        self.idx.push(gi as u32);
+    }
+
     /// Makes every array at least `n` long (the compaction's scratch room).
     fn grow_to(&mut self, n: usize) {
         if self.x.len() < n {
@@ -203,6 +324,7 @@ impl LocalPoints {
     /// deeper than `r − w` inside (a voxel the cylinder should not contain).
     /// Also returns the eq 8 count (points within `r + tol`).
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     pub fn shell_score(
         &self,
         start: Vec3,
@@ -214,10 +336,17 @@ impl LocalPoints {
         tol: f32,
     ) -> (f32, u32) {
         #[cfg(target_arch = "x86_64")]
-        if *AVX2 {
-            // SAFETY: AVX2 and FMA were detected on this CPU (see `AVX2`),
-            // which is all the `target_feature` function requires.
-            return unsafe { shell_score_avx2(self, start, dir, len, r, w, core_weight, tol) };
+        {
+            let k = ShellConsts::new(start, dir, len, r, w, tol);
+            if *AVX512 {
+                // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
+                return unsafe { avx512::shell_score(self, &k, start, dir, core_weight) };
+            }
+            if *AVX2 {
+                // SAFETY: AVX2 and FMA were detected on this CPU (see `AVX2`),
+                // which is all the `target_feature` function requires.
+                return unsafe { shell_score_avx2(self, &k, start, dir, core_weight) };
+            }
         }
         shell_score_kernel(self, start, dir, len, r, w, core_weight, tol)
     }
@@ -231,48 +360,47 @@ static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
         && std::arch::is_x86_feature_detected!("fma")
 });
 
+/// Lanes of the shell score's sums: point `i` adds to lane `i % LANES` in
+/// every build (portable, AVX2, AVX-512), and the lanes are summed in order
+/// at the end, so all builds agree to the bit.
+const LANES: usize = 8;
+
 /// The shell score with AVX2 intrinsics: eight points per step, the same
 /// operations in the same order as [`shell_score_kernel`] (no fused
-/// multiply-add), each lane accumulating the same points, so the two agree
-/// to the bit. The tail (fewer than eight points) runs the portable lanes.
+/// multiply-add). The tail (fewer than eight points) runs the portable lanes.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
 fn shell_score_avx2(
     p: &LocalPoints,
+    k: &ShellConsts,
     start: Vec3,
     dir: Vec3,
-    len: f32,
-    r: f32,
-    w: f32,
     core_weight: f32,
-    tol: f32,
 ) -> (f32, u32) {
     use std::arch::x86_64::*;
-    let k = ShellConsts::new(start, dir, len, r, w, tol);
     let n =
         p.x.len()
             .min(p.y.len())
             .min(p.z.len())
             .min(p.d2.len())
             .min(p.w.len());
-    let full = n / 8 * 8;
-    let mut score = [0f32; 8];
-    let mut count = [0u32; 8];
+    let full = n / LANES * LANES;
+    let mut score = [0f32; LANES];
+    let mut count = [0u32; LANES];
     {
         let set = _mm256_set1_ps;
         let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
         let (sx, sy, sz) = (set(start.x), set(start.y), set(start.z));
         let (sd, s2, two) = (set(k.sd), set(k.s2), set(2.0));
-        let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(len), set(r));
+        let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(k.len), set(k.r));
         let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
         let cw = set(core_weight);
         let reach2 = set(k.outer2.max(k.inner2).max(k.eq8));
         let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
-        let mut acc = zero;
-        let mut cnt = _mm256_setzero_si256();
-        let mut i = 0;
-        while i < full {
+        // Eight points from `i`: their score terms and eq 8 counts (true
+        // lanes all ones), or None when all eight lie outside every radius
+        // (they would add exactly +0: skipped, as most chunks of a probe).
+        let eight = |i: usize| -> Option<(__m256, __m256)> {
             // SAFETY: i + 8 <= full <= the length of every array read.
             let (x, y, z, d2, wt) = unsafe {
                 (
@@ -298,13 +426,9 @@ fn shell_score_avx2(
                 _mm256_cmp_ps::<_CMP_GE_OQ>(t, zero),
                 _mm256_cmp_ps::<_CMP_LE_OQ>(t, lenv),
             );
-            // Every term needs the point between the ends and within the
-            // widest of the shell, core and eq 8 radii: eight points outside
-            // all add exactly +0, so skip them (most chunks of a probe).
             let reach = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, reach2));
             if _mm256_movemask_ps(reach) == 0 {
-                i += 8;
-                continue;
+                return None;
             }
             let perp = _mm256_sqrt_ps(perp2);
             let off = _mm256_and_ps(_mm256_sub_ps(perp, rv), abs_mask);
@@ -318,11 +442,19 @@ fn shell_score_avx2(
             );
             let deep = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LT_OQ>(perp2, inner2));
             let term = _mm256_sub_ps(_mm256_and_ps(in_shell, near), _mm256_and_ps(deep, cw));
-            acc = _mm256_add_ps(acc, _mm256_mul_ps(wt, term));
             let counted = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, eq8));
+            Some((_mm256_mul_ps(wt, term), counted))
+        };
+        let mut acc = zero;
+        let mut cnt = _mm256_setzero_si256();
+        let mut i = 0;
+        while i < full {
             // A true lane is all ones (−1): subtracting it counts one.
-            cnt = _mm256_sub_epi32(cnt, _mm256_castps_si256(counted));
-            i += 8;
+            if let Some((t, c)) = eight(i) {
+                acc = _mm256_add_ps(acc, t);
+                cnt = _mm256_sub_epi32(cnt, _mm256_castps_si256(c));
+            }
+            i += LANES;
         }
         // SAFETY: both arrays hold eight lanes, the width of the stores.
         unsafe {
@@ -330,20 +462,7 @@ fn shell_score_avx2(
             _mm256_storeu_si256(count.as_mut_ptr().cast(), cnt);
         }
     }
-    for (lane, i) in (full..n).enumerate() {
-        let (sc, c) = k.point(
-            p.x[i],
-            p.y[i],
-            p.z[i],
-            p.d2[i],
-            p.w[i],
-            dir,
-            start,
-            core_weight,
-        );
-        score[lane] += sc;
-        count[lane] += c;
-    }
+    k.tail(p, full, n, dir, start, core_weight, &mut score, &mut count);
     (score.iter().sum(), count.iter().sum())
 }
 
@@ -373,6 +492,36 @@ impl ShellConsts {
             inner2: inner * inner,
             outer2: outer * outer,
             eq8: (r + tol) * (r + tol),
+        }
+    }
+
+    /// Points `from..to` into their lanes (`i % LANES`), one at a time.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn tail(
+        &self,
+        p: &LocalPoints,
+        from: usize,
+        to: usize,
+        dir: Vec3,
+        start: Vec3,
+        core_weight: f32,
+        score: &mut [f32; LANES],
+        count: &mut [u32; LANES],
+    ) {
+        for i in from..to {
+            let (sc, c) = self.point(
+                p.x[i],
+                p.y[i],
+                p.z[i],
+                p.d2[i],
+                p.w[i],
+                dir,
+                start,
+                core_weight,
+            );
+            score[i % LANES] += sc;
+            count[i % LANES] += c;
         }
     }
 
@@ -406,8 +555,8 @@ impl ShellConsts {
     }
 }
 
-/// The shell score over eight lanes, lane `i % 8` summing point `i` (the
-/// order [`shell_score_avx2`] keeps).
+/// The shell score over [`LANES`] lanes, lane `i % LANES` summing point `i`
+/// (the order the SIMD builds keep).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn shell_score_kernel(
@@ -421,23 +570,18 @@ fn shell_score_kernel(
     tol: f32,
 ) -> (f32, u32) {
     let k = ShellConsts::new(start, dir, len, r, w, tol);
-    let mut score = [0f32; 8];
-    let mut count = [0u32; 8];
-    let n = this.x.len();
-    for i in 0..n {
-        let (sc, c) = k.point(
-            this.x[i],
-            this.y[i],
-            this.z[i],
-            this.d2[i],
-            this.w[i],
-            dir,
-            start,
-            core_weight,
-        );
-        score[i % 8] += sc;
-        count[i % 8] += c;
-    }
+    let mut score = [0f32; LANES];
+    let mut count = [0u32; LANES];
+    k.tail(
+        this,
+        0,
+        this.x.len(),
+        dir,
+        start,
+        core_weight,
+        &mut score,
+        &mut count,
+    );
     (score.iter().sum(), count.iter().sum())
 }
 
@@ -472,6 +616,18 @@ impl LocalPoints {
         let seg = b - a;
         let inv_len2 = 1.0 / seg.length_squared().max(1e-9);
         let lim2 = lim * lim;
+        #[cfg(target_arch = "x86_64")]
+        if *AVX512 {
+            // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
+            unsafe { avx512::select_near_segment(self, a, seg, inv_len2, lim2, out) };
+            return;
+        }
+        self.select_portable(a, seg, inv_len2, lim2, out);
+    }
+
+    /// The portable loop of [`Self::select_near_segment`]: a branch-free
+    /// compaction into `out` (cleared by the caller).
+    fn select_portable(&self, a: Vec3, seg: Vec3, inv_len2: f32, lim2: f32, out: &mut LocalPoints) {
         let n = self.x.len();
         out.grow_to(n);
         let mut m = 0usize;
@@ -557,29 +713,96 @@ mod tests {
     }
 
     #[test]
-    fn avx2_shell_score_matches_the_portable_kernel_to_the_bit() {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            let mut rng = voxcap_core::rng::Rng::new(9);
-            for n in [0, 1, 7, 8, 9, 63, 1001] {
-                let (_, mut l) = cloud(n as u64 + 1, n);
-                for w in l.w.iter_mut() {
-                    *w = if rng.range(0.0, 1.0) < 0.3 { 0.25 } else { 1.0 };
-                }
-                for _ in 0..40 {
-                    let s = rand_vec(&mut rng, -50.0, 50.0);
-                    let d = rand_dir(&mut rng);
-                    let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
-                    let w = r * 0.35;
-                    let portable = shell_score_kernel(&l, s, d, len, r, w, 2.0, 5.0);
-                    // SAFETY: AVX2 and FMA were detected just above.
-                    let simd = unsafe { shell_score_avx2(&l, s, d, len, r, w, 2.0, 5.0) };
-                    assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "n {n}");
-                    assert_eq!(portable.1, simd.1, "n {n}");
+    fn every_build_of_the_shell_score_agrees_to_the_bit() {
+        let mut rng = voxcap_core::rng::Rng::new(9);
+        for n in [0, 1, 7, 8, 9, 15, 16, 17, 63, 1001] {
+            let (_, mut l) = cloud(n as u64 + 1, n);
+            for w in l.w.iter_mut() {
+                *w = if rng.range(0.0, 1.0) < 0.3 { 0.25 } else { 1.0 };
+            }
+            for _ in 0..40 {
+                let s = rand_vec(&mut rng, -50.0, 50.0);
+                let d = rand_dir(&mut rng);
+                let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
+                let w = r * 0.35;
+                let portable = shell_score_kernel(&l, s, d, len, r, w, 2.0, 5.0);
+                // The dispatching call: the widest build this CPU runs.
+                let best = l.shell_score(s, d, len, r, w, 2.0, 5.0);
+                assert_eq!(portable.0.to_bits(), best.0.to_bits(), "n {n}");
+                assert_eq!(portable.1, best.1, "n {n}");
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let k = ShellConsts::new(s, d, len, r, w, 5.0);
+                    if std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                    {
+                        // SAFETY: AVX2 and FMA were detected just above.
+                        let simd = unsafe { shell_score_avx2(&l, &k, s, d, 2.0) };
+                        assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "avx2 n {n}");
+                        assert_eq!(portable.1, simd.1, "avx2 n {n}");
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: AVX-512F was detected just above.
+                        let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0) };
+                        assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "avx512 n {n}");
+                        assert_eq!(portable.1, simd.1, "avx512 n {n}");
+                    }
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_selection_keeps_what_the_portable_loop_keeps_in_order() {
+        let mut rng = voxcap_core::rng::Rng::new(12);
+        for n in [0, 1, 15, 16, 17, 100, 4000] {
+            let (_, mut l) = cloud(n as u64 + 20, n);
+            for (i, w) in l.w.iter_mut().enumerate() {
+                *w = if i % 3 == 0 { 0.25 } else { 1.0 };
+            }
+            let (mut fast, mut slow) = (LocalPoints::default(), LocalPoints::default());
+            for _ in 0..20 {
+                let a = rand_vec(&mut rng, -100.0, 100.0);
+                let b = a + rand_dir(&mut rng) * rng.range(0.0, 300.0) as f32;
+                let lim = rng.range(10.0, 200.0) as f32;
+                l.select_near_segment(a, b, lim, &mut fast);
+                slow.clear_for(l.anchor);
+                let seg = b - a;
+                l.select_portable(
+                    a,
+                    seg,
+                    1.0 / seg.length_squared().max(1e-9),
+                    lim * lim,
+                    &mut slow,
+                );
+                assert_eq!(fast, slow, "n {n}");
+                // And it is the capsule: brute force over the points.
+                let expect = l
+                    .points()
+                    .filter(|p| {
+                        let q = *p - a;
+                        let t = (q.dot(seg) / seg.length_squared().max(1e-9)).clamp(0.0, 1.0);
+                        (q - seg * t).length() <= lim + 1e-3
+                    })
+                    .count();
+                assert!(
+                    fast.len().abs_diff(expect) <= 2,
+                    "{} vs {expect}",
+                    fast.len()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_vec3_is_three_packed_floats() {
+        // The AVX-512 gather reads a `&[Vec3]` as 3·len floats.
+        assert_eq!(std::mem::size_of::<Vec3>(), 12);
+        assert_eq!(std::mem::align_of::<Vec3>(), 4);
+        let v = [Vec3::new(1.0, 2.0, 3.0), Vec3::new(4.0, 5.0, 6.0)];
+        // SAFETY: reading the two values as six floats, the layout asserted above.
+        let f = unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f32>(), 6) };
+        assert_eq!(f, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
     }
 
     #[test]

@@ -25,7 +25,7 @@ use crate::body::{
 };
 use crate::carve::Hull;
 use fitness::LocalPoints;
-use glam::{DQuat, DVec3, Vec3};
+use glam::{DQuat, DVec3};
 use predict::{PredictorKind, Series, SeriesKind};
 use std::f64::consts::PI;
 use voxcap_core::skeleton::{JOINT_COUNT, Joint, JointPositions};
@@ -437,11 +437,16 @@ fn gather_segment_weighted(
         let lim = radius + reach;
         let lim2 = (lim * lim) as f32;
         let inv_len2 = (1.0 / len2) as f32;
-        let (a32, seg32) = (a.as_vec3(), seg.as_vec3());
-        let torso32 = torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32));
+        let cap = fitness::Capsule {
+            a: a.as_vec3(),
+            seg: seg.as_vec3(),
+            inv_len2,
+            lim2,
+            torso: torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32)),
+        };
         // Only the blocks near the capsule: far fewer than its bounding
         // ball's for a tilted limb.
-        probe.gather_weighted(
+        probe.gather_capsule(
             hull,
             centre.as_vec3(),
             (half + lim) as f32,
@@ -449,17 +454,7 @@ fn gather_segment_weighted(
             stride,
             claims,
             claimed_weight,
-            |p: Vec3| {
-                let q = p - a32;
-                let t = (q.dot(seg32) * inv_len2).clamp(0.0, 1.0);
-                let far = (q - seg32 * t).length_squared() > lim2;
-                let in_torso = torso32.is_some_and(|(s, d, r2)| {
-                    let w = p - s;
-                    let tt = w.dot(d);
-                    (tt > 0.0) & ((w - d * tt).length_squared() < r2)
-                });
-                far | in_torso
-            },
+            cap,
         );
     }
 }
