@@ -25,8 +25,12 @@ pub struct Scene {
     pub rig: Rig,
     /// Pulses `1..=background` show the empty room.
     pub background: u64,
-    /// The person's poses, one per pulse after the background, looped.
+    /// The person's poses, one per pulse after the background: the T-pose,
+    /// the blend into the motion, the motion. Later passes loop from
+    /// `loop_start` (the motion's first frame), and the last second of the
+    /// sequence blends into that frame, so the person never jumps.
     pub poses: Vec<JointPositions>,
+    pub loop_start: usize,
     pub settings: RenderSettings,
 }
 
@@ -53,11 +57,16 @@ impl Scene {
             },
             volume: *volume,
         };
-        let (poses, _) = simcams::session::job_poses(&job, rig.rate_hz)?;
+        let (mut poses, _) = simcams::session::job_poses(&job, rig.rate_hz)?;
+        use simcams::motion::timeline::{TPOSE_BLEND_S, TPOSE_HOLD_S};
+        let loop_start =
+            (((TPOSE_HOLD_S + TPOSE_BLEND_S) * rig.rate_hz).round() as usize).min(poses.len() - 1);
+        seam_into(&mut poses, loop_start, rig.rate_hz.round() as usize);
         Ok(Scene {
             rig: rig.clone(),
             background,
             poses,
+            loop_start,
             settings: job.settings,
         })
     }
@@ -67,8 +76,36 @@ impl Scene {
         if pulse <= self.background || self.poses.is_empty() {
             return None;
         }
-        let k = (pulse - self.background - 1) as usize % self.poses.len();
+        let k = (pulse - self.background - 1) as usize;
+        let n = self.poses.len();
+        let k = if k < n {
+            k
+        } else {
+            self.loop_start + (k - n) % (n - self.loop_start)
+        };
         Some(&self.poses[k])
+    }
+}
+
+/// Blends the last `seam` poses (at most half the loop) into
+/// `poses[loop_start]`: the root moves there in a straight line and every
+/// bone turns to its direction there, with a smooth weight, so the pose
+/// after the last is a small step from it.
+fn seam_into(poses: &mut [JointPositions], loop_start: usize, seam: usize) {
+    let n = poses.len();
+    let seam = seam.min((n - loop_start) / 2);
+    if seam == 0 {
+        return;
+    }
+    let lengths = voxcap_core::skeleton::BoneLengths::median_of(poses);
+    let target = voxcap_core::skeleton::BoneDirections::from_positions(&poses[loop_start]);
+    for (i, p) in poses[n - seam..].iter_mut().enumerate() {
+        // Smoothstep from 0 (the seam's first pose unchanged) towards 1 (the
+        // loop's first pose, one step after the seam's last).
+        let x = (i + 1) as f64 / (seam + 1) as f64;
+        let w = x * x * (3.0 - 2.0 * x);
+        let d = voxcap_core::skeleton::BoneDirections::from_positions(p);
+        *p = d.blend(&target, w).to_positions(&lengths);
     }
 }
 
@@ -224,5 +261,43 @@ impl CameraSource for VirtualCamera {
 
     fn frame_bytes(&self) -> usize {
         (self.width * self.height) as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use voxcap_core::skeleton::Joint;
+
+    /// The largest move of any joint from pulse `k` to `k + 1`, mm.
+    fn step_mm(scene: &Scene, k: u64) -> f64 {
+        let (a, b) = (scene.pose_at(k).unwrap(), scene.pose_at(k + 1).unwrap());
+        Joint::ALL
+            .iter()
+            .map(|j| (a.get(*j) - b.get(*j)).length())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_looped_person_never_jumps() {
+        let cfg = voxcap_core::config::Config::embedded();
+        let scene = Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, 6.0, 1).unwrap();
+        let n = scene.poses.len() as u64;
+        assert_eq!(scene.pose_at(10), None);
+        // The first pass opens with the T-pose; later passes start at the motion.
+        assert_eq!(scene.pose_at(11), Some(&scene.poses[0]));
+        assert_eq!(scene.pose_at(11 + n), Some(&scene.poses[scene.loop_start]));
+        // Within the motion, and across two wraps.
+        let within = (11 + scene.loop_start as u64..10 + n - 31)
+            .map(|k| step_mm(&scene, k))
+            .fold(0.0, f64::max);
+        let across = (10 + n - 31..10 + 3 * n)
+            .map(|k| step_mm(&scene, k))
+            .fold(0.0, f64::max);
+        assert!(within > 10.0, "the person moves: {within:.0} mm per pulse");
+        assert!(
+            across <= 1.5 * within,
+            "{across:.0} mm in one pulse across the loop, {within:.0} within the motion"
+        );
     }
 }

@@ -335,21 +335,118 @@ impl LocalPoints {
         core_weight: f32,
         tol: f32,
     ) -> (f32, u32) {
+        self.shell_score_in(None, start, dir, len, r, w, core_weight, tol)
+    }
+
+    /// As [`Self::shell_score`], skipping each chunk of sixteen points whose
+    /// bounding sphere (in `bounds`, made by [`Self::bound_chunks`] from
+    /// these points) lies clear of the cylinder: the same score, to the bit,
+    /// at a fraction of the cost when the cylinder covers little of the
+    /// probe (the all-round searches of a recovery).
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub fn shell_score_pruned(
+        &self,
+        bounds: &ChunkBounds,
+        start: Vec3,
+        dir: Vec3,
+        len: f32,
+        r: f32,
+        w: f32,
+        core_weight: f32,
+        tol: f32,
+    ) -> (f32, u32) {
+        assert_eq!(
+            bounds.chunks,
+            self.len() / CHUNK,
+            "chunk bounds of another probe"
+        );
+        self.shell_score_in(Some(bounds), start, dir, len, r, w, core_weight, tol)
+    }
+
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn shell_score_in(
+        &self,
+        pruned: Option<&ChunkBounds>,
+        start: Vec3,
+        dir: Vec3,
+        len: f32,
+        r: f32,
+        w: f32,
+        core_weight: f32,
+        tol: f32,
+    ) -> (f32, u32) {
+        let k = ShellConsts::new(start, dir, len, r, w, tol);
         #[cfg(target_arch = "x86_64")]
         {
-            let k = ShellConsts::new(start, dir, len, r, w, tol);
             if *AVX512 {
                 // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
-                return unsafe { avx512::shell_score(self, &k, start, dir, core_weight) };
+                return unsafe { avx512::shell_score(self, &k, start, dir, core_weight, pruned) };
             }
+            // The narrower builds score every chunk: a scalar chunk test
+            // costs about what the points it would skip do.
             if *AVX2 {
                 // SAFETY: AVX2 and FMA were detected on this CPU (see `AVX2`),
                 // which is all the `target_feature` function requires.
                 return unsafe { shell_score_avx2(self, &k, start, dir, core_weight) };
             }
         }
-        shell_score_kernel(self, start, dir, len, r, w, core_weight, tol)
+        let _ = pruned;
+        shell_score_kernel(self, &k, start, dir, core_weight)
     }
+
+    /// The bounding sphere of every full chunk of [`CHUNK`] points, in order
+    /// (the last, shorter chunk has none: it is always scored).
+    pub fn bound_chunks(&self, out: &mut ChunkBounds) {
+        for v in [&mut out.cx, &mut out.cy, &mut out.cz, &mut out.cr] {
+            v.clear();
+        }
+        let n = self.len() / CHUNK * CHUNK;
+        out.chunks = n / CHUNK;
+        for c in (0..n).step_by(CHUNK) {
+            let pts = (c..c + CHUNK).map(|i| Vec3::new(self.x[i], self.y[i], self.z[i]));
+            let (lo, hi) = pts
+                .clone()
+                .fold((Vec3::MAX, Vec3::MIN), |(lo, hi), p| (lo.min(p), hi.max(p)));
+            let centre = (lo + hi) * 0.5;
+            let radius = pts.map(|p| p.distance(centre)).fold(0.0f32, f32::max);
+            out.cx.push(centre.x);
+            out.cy.push(centre.y);
+            out.cz.push(centre.z);
+            out.cr.push(radius);
+        }
+        // Padding to whole groups of 16: spheres of radius 0 too far to
+        // reach any cylinder (and never visited: past `chunks`).
+        while !out.cx.len().is_multiple_of(16) {
+            out.cx.push(1e9);
+            out.cy.push(1e9);
+            out.cz.push(1e9);
+            out.cr.push(0.0);
+        }
+    }
+}
+
+/// Points per chunk of [`ChunkBounds`].
+pub const CHUNK: usize = 16;
+
+/// Slack of the chunk test, mm: far more than the rounding of a point's
+/// distance to a cylinder's axis in f32 (under 0.01 mm for probes within a
+/// few metres), so a chunk the test skips has no point the kernel would
+/// have counted.
+const PRUNE_MARGIN_MM: f32 = 2.0;
+
+/// Bounding spheres of a probe's chunks of [`CHUNK`] points (centre relative
+/// to the probe's anchor, and radius; structure of arrays padded to whole
+/// groups of 16), for [`LocalPoints::shell_score_pruned`].
+#[derive(Clone, Debug, Default)]
+pub struct ChunkBounds {
+    cx: Vec<f32>,
+    cy: Vec<f32>,
+    cz: Vec<f32>,
+    cr: Vec<f32>,
+    /// Real chunks (the rest is padding).
+    chunks: usize,
 }
 
 /// Whether the CPU runs the 8-lane (AVX2 + FMA) build of the scoring kernel.
@@ -476,6 +573,8 @@ struct ShellConsts {
     inner2: f32,
     outer2: f32,
     eq8: f32,
+    /// The widest radius any term reaches, plus the chunk test's slack.
+    prune_reach: f32,
 }
 
 impl ShellConsts {
@@ -492,7 +591,20 @@ impl ShellConsts {
             inner2: inner * inner,
             outer2: outer * outer,
             eq8: (r + tol) * (r + tol),
+            prune_reach: outer.max(inner).max(r + tol) + PRUNE_MARGIN_MM,
         }
+    }
+
+    /// Whether every point of a chunk with bounding sphere `b` lies farther
+    /// than the widest radius (plus slack) from the cylinder's axis segment,
+    /// so that each would add exactly +0 to the score and the count: the
+    /// rule the AVX-512 kernel applies to 16 chunks at a time.
+    #[cfg(test)]
+    fn misses(&self, b: &[f32; 4], start: Vec3, dir: Vec3) -> bool {
+        let q = Vec3::new(b[0], b[1], b[2]) - start;
+        let t = q.dot(dir).clamp(0.0, self.len);
+        let reach = self.prune_reach + b[3];
+        (q - dir * t).length_squared() > reach * reach
     }
 
     /// Points `from..to` into their lanes (`i % LANES`), one at a time.
@@ -558,30 +670,17 @@ impl ShellConsts {
 /// The shell score over [`LANES`] lanes, lane `i % LANES` summing point `i`
 /// (the order the SIMD builds keep).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn shell_score_kernel(
     this: &LocalPoints,
+    k: &ShellConsts,
     start: Vec3,
     dir: Vec3,
-    len: f32,
-    r: f32,
-    w: f32,
     core_weight: f32,
-    tol: f32,
 ) -> (f32, u32) {
-    let k = ShellConsts::new(start, dir, len, r, w, tol);
     let mut score = [0f32; LANES];
     let mut count = [0u32; LANES];
-    k.tail(
-        this,
-        0,
-        this.x.len(),
-        dir,
-        start,
-        core_weight,
-        &mut score,
-        &mut count,
-    );
+    let n = this.x.len();
+    k.tail(this, 0, n, dir, start, core_weight, &mut score, &mut count);
     (score.iter().sum(), count.iter().sum())
 }
 
@@ -725,14 +824,14 @@ mod tests {
                 let d = rand_dir(&mut rng);
                 let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
                 let w = r * 0.35;
-                let portable = shell_score_kernel(&l, s, d, len, r, w, 2.0, 5.0);
+                let k = ShellConsts::new(s, d, len, r, w, 5.0);
+                let portable = shell_score_kernel(&l, &k, s, d, 2.0);
                 // The dispatching call: the widest build this CPU runs.
                 let best = l.shell_score(s, d, len, r, w, 2.0, 5.0);
                 assert_eq!(portable.0.to_bits(), best.0.to_bits(), "n {n}");
                 assert_eq!(portable.1, best.1, "n {n}");
                 #[cfg(target_arch = "x86_64")]
                 {
-                    let k = ShellConsts::new(s, d, len, r, w, 5.0);
                     if std::arch::is_x86_feature_detected!("avx2")
                         && std::arch::is_x86_feature_detected!("fma")
                     {
@@ -743,13 +842,98 @@ mod tests {
                     }
                     if std::arch::is_x86_feature_detected!("avx512f") {
                         // SAFETY: AVX-512F was detected just above.
-                        let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0) };
+                        let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0, None) };
                         assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "avx512 n {n}");
                         assert_eq!(portable.1, simd.1, "avx512 n {n}");
                     }
                 }
             }
         }
+    }
+
+    /// A cloud sorted the way a gather leaves it: by 40 mm block, so that
+    /// chunks of sixteen points are compact.
+    fn block_sorted_cloud(seed: u64, n: usize) -> LocalPoints {
+        let (mut v, _) = cloud(seed, n);
+        let key = |p: &Vec3| {
+            let b = ((*p + Vec3::splat(300.0)) / 40.0).floor();
+            (b.z as i32, b.y as i32, b.x as i32)
+        };
+        v.sort_by_key(key);
+        pts(&v)
+    }
+
+    #[test]
+    fn a_pruned_score_equals_the_full_score_to_the_bit() {
+        let mut rng = voxcap_core::rng::Rng::new(31);
+        let mut bounds = ChunkBounds::default();
+        let mut skipped = 0usize;
+        for n in [0, 15, 16, 17, 40, 1000, 20_000] {
+            let mut l = block_sorted_cloud(n as u64 + 7, n);
+            for w in l.w.iter_mut() {
+                *w = if rng.range(0.0, 1.0) < 0.3 { 0.25 } else { 1.0 };
+            }
+            l.bound_chunks(&mut bounds);
+            assert_eq!(bounds.chunks, n / CHUNK);
+            assert_eq!(bounds.cx.len() % 16, 0);
+            for _ in 0..200 {
+                let s = rand_vec(&mut rng, -150.0, 150.0);
+                let d = rand_dir(&mut rng);
+                let (len, r) = (rng.range(20.0, 400.0) as f32, rng.range(10.0, 100.0) as f32);
+                let w = r * 0.35;
+                let full = l.shell_score(s, d, len, r, w, 2.0, 5.0);
+                let pruned = l.shell_score_pruned(&bounds, s, d, len, r, w, 2.0, 5.0);
+                assert_eq!(full.0.to_bits(), pruned.0.to_bits(), "n {n}");
+                assert_eq!(full.1, pruned.1, "n {n}");
+                let k = ShellConsts::new(s, d, len, r, w, 5.0);
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: AVX-512F was detected just above.
+                    let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0, Some(&bounds)) };
+                    assert_eq!(full.0.to_bits(), simd.0.to_bits(), "avx512 n {n}");
+                    assert_eq!(full.1, simd.1, "avx512 n {n}");
+                }
+                skipped += (0..bounds.chunks)
+                    .filter(|&c| {
+                        let b = [bounds.cx[c], bounds.cy[c], bounds.cz[c], bounds.cr[c]];
+                        k.misses(&b, s, d)
+                    })
+                    .count();
+            }
+        }
+        // The test means something only if chunks were skipped.
+        assert!(skipped > 100_000, "{skipped} chunks skipped");
+    }
+
+    #[test]
+    fn a_point_the_chunk_test_clears_adds_nothing() {
+        // Points just outside the slack around each cylinder's widest
+        // radius, anywhere along it and past its ends, up to 1.5 m from the
+        // anchor: the chunk test (a sphere of radius 0 at the point) clears
+        // them, and the kernel gives each exactly nothing.
+        let mut rng = voxcap_core::rng::Rng::new(8);
+        let mut cleared = 0;
+        for _ in 0..2000 {
+            let s = rand_vec(&mut rng, -1000.0, 1000.0);
+            let d = rand_dir(&mut rng);
+            let (len, r) = (rng.range(20.0, 400.0) as f32, rng.range(10.0, 100.0) as f32);
+            let w = r * 0.35;
+            let k = ShellConsts::new(s, d, len, r, w, 5.0);
+            for _ in 0..20 {
+                let t = rng.range(-5.0, len as f64 + 5.0) as f32;
+                let e = rand_dir(&mut rng);
+                let e = (e - d * e.dot(d)).normalize_or(Vec3::X);
+                let off = k.prune_reach + rng.range(0.0, 0.05) as f32;
+                let p = s + d * t.clamp(0.0, len) + e * off + d * (t - t.clamp(0.0, len));
+                if !k.misses(&[p.x, p.y, p.z, 0.0], s, d) {
+                    continue;
+                }
+                cleared += 1;
+                let (sc, c) = k.point(p.x, p.y, p.z, p.length_squared(), 1.0, d, s, 2.0);
+                assert_eq!((sc, c), (0.0, 0), "a cleared point at {p} scored");
+            }
+        }
+        assert!(cleared > 30_000, "{cleared} points cleared");
     }
 
     #[test]

@@ -24,7 +24,7 @@ use crate::body::{
     BodyProfile, Cylinder, State, cylinder_from_skeleton, direction, skeleton_from_cylinder,
 };
 use crate::carve::Hull;
-use fitness::LocalPoints;
+use fitness::{ChunkBounds, LocalPoints};
 use glam::{DQuat, DVec3};
 use predict::{PredictorKind, Series, SeriesKind};
 use std::f64::consts::PI;
@@ -174,6 +174,10 @@ pub struct Tracker {
     /// Fits tried again from the hull's middle, and taken.
     pub relocations: u64,
     centre_scratch: (Vec<f32>, Vec<f32>),
+    /// Chunk bounds of `probe_sub` and of a chain's points near its elbow,
+    /// for the all-round searches of a recovery.
+    sub_bounds: ChunkBounds,
+    near_bounds: ChunkBounds,
 }
 
 /// The horizontal median of the hull's surface voxels (every 4th), mm;
@@ -251,6 +255,8 @@ impl Tracker {
             last_good: state,
             relocations: 0,
             centre_scratch: Default::default(),
+            sub_bounds: ChunkBounds::default(),
+            near_bounds: ChunkBounds::default(),
         };
         t.girdle_cos = girdle_cos;
         t.push_state();
@@ -481,6 +487,33 @@ fn score_on(
     len: f64,
     r: f64,
 ) -> (f64, u32) {
+    score_on_in(probe, None, params, start, dir, len, r)
+}
+
+/// As [`score_on`], skipping the probe's chunks clear of the cylinder
+/// (`bounds` from [`LocalPoints::bound_chunks`]): the same value, faster
+/// when the cylinder covers little of the probe.
+fn score_on_pruned(
+    probe: &LocalPoints,
+    bounds: &ChunkBounds,
+    params: &TrackParams,
+    start: DVec3,
+    dir: DVec3,
+    len: f64,
+    r: f64,
+) -> (f64, u32) {
+    score_on_in(probe, Some(bounds), params, start, dir, len, r)
+}
+
+fn score_on_in(
+    probe: &LocalPoints,
+    bounds: Option<&ChunkBounds>,
+    params: &TrackParams,
+    start: DVec3,
+    dir: DVec3,
+    len: f64,
+    r: f64,
+) -> (f64, u32) {
     let s = start.as_vec3() - probe.anchor;
     let radius = r - params.tolerance_mm;
     match params.fitness {
@@ -492,15 +525,12 @@ fn score_on(
         }
         Fitness::Shell => {
             let w = (radius * params.shell_fraction).max(2.0 * params.tolerance_mm);
-            let (sc, n) = probe.shell_score(
-                s,
-                dir.as_vec3(),
-                len as f32,
-                radius as f32,
-                w as f32,
-                params.core_penalty as f32,
-                params.tolerance_mm as f32,
-            );
+            let (d, len, radius, w) = (dir.as_vec3(), len as f32, radius as f32, w as f32);
+            let (cw, tol) = (params.core_penalty as f32, params.tolerance_mm as f32);
+            let (sc, n) = match bounds {
+                Some(b) => probe.shell_score_pruned(b, s, d, len, radius, w, cw, tol),
+                None => probe.shell_score(s, d, len, radius, w, cw, tol),
+            };
             (sc as f64, n)
         }
     }
@@ -1435,9 +1465,12 @@ impl Tracker {
             self.recoveries += 1;
             self.gather(hull, start, start, r, len + ext + 10.0, exclude);
             let mut best = (f64::MIN, d);
+            let mut bounds = std::mem::take(&mut self.sub_bounds);
+            self.probe_sub.bound_chunks(&mut bounds);
             for cand in fibonacci_sphere(self.params.recover_directions) {
-                let (sc, _) = score_on(
+                let (sc, _) = score_on_pruned(
                     &self.probe_sub,
+                    &bounds,
                     &self.params,
                     start - cand * ext,
                     cand,
@@ -1449,6 +1482,7 @@ impl Tracker {
                     best = (sc, cand);
                 }
             }
+            self.sub_bounds = bounds;
             let (d2, n2, sc2) = self.search_direction(start, best.1, len, r, ext, Some(d), penalty);
             // Re-acquire only on evidence as strong as the limb usually
             // gives: a limb hidden in the torso coasts on its prediction.
@@ -1566,9 +1600,15 @@ impl Tracker {
         let [(l1, c1), (l2, c2)] = bones;
         let (r1, r2) = (self.radius(c1), self.radius(c2));
         let n = self.params.recover_directions / 2;
+        let (mut bounds, mut near_bounds) = (
+            std::mem::take(&mut self.sub_bounds),
+            std::mem::take(&mut self.near_bounds),
+        );
+        self.probe_sub.bound_chunks(&mut bounds);
         let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
             .map(|u| {
-                let sc = score_on(&self.probe_sub, &self.params, start, u, l1, r1).0;
+                let sc =
+                    score_on_pruned(&self.probe_sub, &bounds, &self.params, start, u, l1, r1).0;
                 (sc - pen_upper(u) * sc.abs().max(1.0), u)
             })
             .collect();
@@ -1588,13 +1628,14 @@ impl Tracker {
         let reach2 = l2 + contributing_radius(&self.params, r2) + 1.0;
         let mut near = std::mem::take(&mut *self.focus.borrow_mut());
         for u in picked {
-            let a = score_on(&self.probe_sub, &self.params, start, u, l1, r1).0;
+            let a = score_on_pruned(&self.probe_sub, &bounds, &self.params, start, u, l1, r1).0;
             let elbow = start + u * l1;
             let e = elbow.as_vec3() - self.probe_sub.anchor;
             self.probe_sub
                 .select_near_segment(e, e, reach2 as f32, &mut near);
+            near.bound_chunks(&mut near_bounds);
             for f in fibonacci_sphere(n) {
-                let b = score_on(&near, &self.params, elbow, f, l2, r2).0;
+                let b = score_on_pruned(&near, &near_bounds, &self.params, elbow, f, l2, r2).0;
                 let s = a + b;
                 let sc = s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0);
                 if sc > best.0 {
@@ -1603,6 +1644,7 @@ impl Tracker {
             }
         }
         *self.focus.borrow_mut() = near;
+        (self.sub_bounds, self.near_bounds) = (bounds, near_bounds);
         let (_, u, f) = best;
         let (u, _, _) = self.search_direction(start, u, l1, r1, 0.0, None, pen_upper);
         let elbow = start + u * l1;

@@ -85,7 +85,11 @@ struct CamPart {
 pub struct Renderer {
     settings: RenderSettings,
     cams: Vec<CameraState>,
-    noise: Vec<i8>,
+    /// The read-noise table split by sign: a pixel gains `noise_up` and
+    /// loses `noise_down` (one of the two is 0), both saturating, which is
+    /// `clamp(p + noise, 0, 255)` in two vector instructions per 16 pixels.
+    noise_up: Vec<u8>,
+    noise_down: Vec<u8>,
     shape: BodyShape,
     parts: Vec<Part>,
     cam_parts: Vec<CamPart>,
@@ -101,6 +105,8 @@ impl Renderer {
                 v.round().clamp(-127.0, 127.0) as i8
             })
             .collect();
+        let noise_up = noise.iter().map(|d| d.max(&0).unsigned_abs()).collect();
+        let noise_down = noise.iter().map(|d| d.min(&0).unsigned_abs()).collect();
         let cams = rig
             .cameras
             .iter()
@@ -110,7 +116,8 @@ impl Renderer {
         Self {
             settings,
             cams,
-            noise,
+            noise_up,
+            noise_down,
             shape: BodyShape::default(),
             parts: Vec::new(),
             cam_parts: Vec::new(),
@@ -182,9 +189,9 @@ impl Renderer {
         for (row, line) in out.chunks_exact_mut(w).enumerate() {
             let _ = row;
             let off = (voxcap_core::rng::splitmix64(&mut state) as usize) & (NOISE_LEN - 1);
-            let n = &self.noise[off..off + w];
-            for (p, d) in line.iter_mut().zip(n) {
-                *p = (*p as i16 + *d as i16).clamp(0, 255) as u8;
+            let (up, down) = (&self.noise_up[off..off + w], &self.noise_down[off..off + w]);
+            for ((p, u), d) in line.iter_mut().zip(up).zip(down) {
+                *p = p.saturating_add(*u).saturating_sub(*d);
             }
         }
         if let Some(m) = mask {

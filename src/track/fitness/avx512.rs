@@ -9,7 +9,7 @@
 //! call: a compressed store always writes 16 lanes, of which only the kept
 //! ones become part of the vector.
 
-use super::{GatherConsts, LANES, LocalPoints, ShellConsts};
+use super::{CHUNK, ChunkBounds, GatherConsts, LANES, LocalPoints, ShellConsts};
 use glam::Vec3;
 use std::arch::x86_64::*;
 
@@ -339,6 +339,7 @@ pub(super) fn shell_score(
     start: Vec3,
     dir: Vec3,
     core_weight: f32,
+    pruned: Option<&ChunkBounds>,
 ) -> (f32, u32) {
     let n =
         p.x.len()
@@ -357,8 +358,8 @@ pub(super) fn shell_score(
     let reach2 = set(k.outer2.max(k.inner2).max(k.eq8));
     let mut acc = _mm256_setzero_ps();
     let mut cnt = _mm512_setzero_si512();
-    let mut i = 0;
-    while i < full {
+    // The sixteen points from `i` into the sums.
+    let mut chunk = |i: usize| {
         // SAFETY: i + 16 <= full <= the length of every array read.
         let (x, y, z, d2, wt) = unsafe {
             (
@@ -369,7 +370,6 @@ pub(super) fn shell_score(
                 _mm512_loadu_ps(p.w.as_ptr().add(i)),
             )
         };
-        i += 16;
         let pd = dot(x, y, z, dx, dy, dz);
         let ps = dot(x, y, z, sx, sy, sz);
         let t = _mm512_sub_ps(pd, sd);
@@ -380,7 +380,7 @@ pub(super) fn shell_score(
         // Points outside every radius add exactly +0 (a lane's sum is never
         // −0: it starts at +0, and x + (−x) rounds to +0): skip the chunk.
         if along & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(perp2, reach2) == 0 {
-            continue;
+            return;
         }
         let perp = _mm512_sqrt_ps(perp2);
         let off = _mm512_abs_ps(_mm512_sub_ps(perp, rv));
@@ -401,6 +401,62 @@ pub(super) fn shell_score(
         );
         let counted = along & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(perp2, eq8);
         cnt = _mm512_mask_add_epi32(cnt, counted, cnt, _mm512_set1_epi32(1));
+    };
+    match pruned {
+        None => {
+            for i in (0..full).step_by(16) {
+                chunk(i);
+            }
+        }
+        Some(b) => {
+            // Sixteen chunk spheres per test: visit the chunks whose sphere
+            // reaches within the widest radius (plus slack) of the axis
+            // segment, in order; the others add exactly +0.
+            assert!(b.chunks * CHUNK <= full && b.cx.len() >= b.chunks.div_ceil(16) * 16);
+            assert!(
+                b.cy.len() == b.cx.len() && b.cz.len() == b.cx.len() && b.cr.len() == b.cx.len()
+            );
+            let reach = set(k.prune_reach);
+            for g in (0..b.chunks).step_by(16) {
+                // SAFETY: the arrays are padded to whole groups of 16
+                // (asserted above), so g + 16 <= their length.
+                let (cx, cy, cz, cr) = unsafe {
+                    (
+                        _mm512_loadu_ps(b.cx.as_ptr().add(g)),
+                        _mm512_loadu_ps(b.cy.as_ptr().add(g)),
+                        _mm512_loadu_ps(b.cz.as_ptr().add(g)),
+                        _mm512_loadu_ps(b.cr.as_ptr().add(g)),
+                    )
+                };
+                let (qx, qy, qz) = (
+                    _mm512_sub_ps(cx, sx),
+                    _mm512_sub_ps(cy, sy),
+                    _mm512_sub_ps(cz, sz),
+                );
+                let t = _mm512_min_ps(_mm512_max_ps(dot(qx, qy, qz, dx, dy, dz), zero), lenv);
+                let (fx, fy, fz) = (
+                    _mm512_sub_ps(qx, _mm512_mul_ps(dx, t)),
+                    _mm512_sub_ps(qy, _mm512_mul_ps(dy, t)),
+                    _mm512_sub_ps(qz, _mm512_mul_ps(dz, t)),
+                );
+                let r = _mm512_add_ps(reach, cr);
+                let near = _mm512_cmp_ps_mask::<_CMP_NGT_UQ>(
+                    dot(fx, fy, fz, fx, fy, fz),
+                    _mm512_mul_ps(r, r),
+                );
+                let valid = if b.chunks - g >= 16 {
+                    u16::MAX
+                } else {
+                    (1u16 << (b.chunks - g)) - 1
+                };
+                let mut visit = near & valid;
+                while visit != 0 {
+                    let c = g + visit.trailing_zeros() as usize;
+                    visit &= visit - 1;
+                    chunk(c * CHUNK);
+                }
+            }
+        }
     }
     let mut score = [0f32; LANES];
     let mut count = [0u32; LANES];
