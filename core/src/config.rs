@@ -653,7 +653,9 @@ pub struct SimulateConfig {
     /// background model learns from them).
     #[serde(default = "default_bg_pulses")]
     pub background_pulses: u64,
-    /// Seconds of motion before it loops.
+    /// Seconds of the person (T-pose, blend, motion) before it loops. Later
+    /// passes start at the motion (the T-pose opens the run only), and the
+    /// last second blends into the motion's first frame: no jump at the loop.
     #[serde(default = "default_loop_s")]
     pub loop_s: f64,
 }
