@@ -85,11 +85,8 @@ struct CamPart {
 pub struct Renderer {
     settings: RenderSettings,
     cams: Vec<CameraState>,
-    /// The read-noise table split by sign: a pixel gains `noise_up` and
-    /// loses `noise_down` (one of the two is 0), both saturating, which is
-    /// `clamp(p + noise, 0, 255)` in two vector instructions per 16 pixels.
-    noise_up: Vec<u8>,
-    noise_down: Vec<u8>,
+    /// The read-noise table (each pixel adds one entry, saturating).
+    noise: Vec<i8>,
     shape: BodyShape,
     parts: Vec<Part>,
     cam_parts: Vec<CamPart>,
@@ -105,8 +102,6 @@ impl Renderer {
                 v.round().clamp(-127.0, 127.0) as i8
             })
             .collect();
-        let noise_up = noise.iter().map(|d| d.max(&0).unsigned_abs()).collect();
-        let noise_down = noise.iter().map(|d| d.min(&0).unsigned_abs()).collect();
         let cams = rig
             .cameras
             .iter()
@@ -116,8 +111,7 @@ impl Renderer {
         Self {
             settings,
             cams,
-            noise_up,
-            noise_down,
+            noise,
             shape: BodyShape::default(),
             parts: Vec::new(),
             cam_parts: Vec::new(),
@@ -189,9 +183,9 @@ impl Renderer {
         for (row, line) in out.chunks_exact_mut(w).enumerate() {
             let _ = row;
             let off = (voxcap_core::rng::splitmix64(&mut state) as usize) & (NOISE_LEN - 1);
-            let (up, down) = (&self.noise_up[off..off + w], &self.noise_down[off..off + w]);
-            for ((p, u), d) in line.iter_mut().zip(up).zip(down) {
-                *p = p.saturating_add(*u).saturating_sub(*d);
+            let n = &self.noise[off..off + w];
+            for (p, d) in line.iter_mut().zip(n) {
+                *p = p.saturating_add_signed(*d);
             }
         }
         if let Some(m) = mask {
