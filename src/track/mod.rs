@@ -27,8 +27,15 @@ use crate::carve::Hull;
 use fitness::{ChunkBounds, LocalPoints};
 use glam::{DQuat, DVec3};
 use predict::{PredictorKind, Series, SeriesKind};
+use rayon::prelude::*;
 use std::f64::consts::PI;
 use voxcap_core::skeleton::{JOINT_COUNT, Joint, JointPositions};
+
+/// What a candidate direction costs beyond its fit (joint limits), relative
+/// to the fit; `Sync`, as a chain's starts are searched in parallel.
+type Penalty<'a> = &'a (dyn Fn(DVec3) -> f64 + Sync);
+/// The same for a two-bone chain (upper, lower).
+type PairPenalty<'a> = &'a (dyn Fn(DVec3, DVec3) -> f64 + Sync);
 
 /// Tracker settings.
 #[derive(Clone, Debug)]
@@ -146,13 +153,10 @@ pub struct Tracker {
     state: State,
     /// Root x, y, z, then θ and ψ of joints 1..17.
     series: Vec<Series>,
-    probe: LocalPoints,
-    /// Every 4th point of `probe`, for the coarse stage of searches.
-    probe_sub: LocalPoints,
-    /// The points of `probe` a fine search step can reach.
-    focus: std::cell::RefCell<LocalPoints>,
-    /// Scratch for narrowing `focus` from itself.
-    focus_spare: std::cell::RefCell<LocalPoints>,
+    /// The buffers of the current search.
+    sc: Scratch,
+    /// One per start of a chain re-acquisition (searched in parallel).
+    chain_scratch: Vec<Scratch>,
     root_probes: Vec<LocalPoints>,
     /// The points of `root_probes` the root search's small steps can reach.
     root_focus: Vec<LocalPoints>,
@@ -174,6 +178,19 @@ pub struct Tracker {
     /// Fits tried again from the hull's middle, and taken.
     pub relocations: u64,
     centre_scratch: (Vec<f32>, Vec<f32>),
+}
+
+/// The buffers a search works in.
+#[derive(Default)]
+struct Scratch {
+    /// The hull's surface points any candidate can reach.
+    probe: LocalPoints,
+    /// Every 4th point of `probe`, for the coarse stage of searches.
+    probe_sub: LocalPoints,
+    /// The points of `probe` a fine search step can reach.
+    focus: std::cell::RefCell<LocalPoints>,
+    /// Scratch for narrowing `focus` from itself.
+    focus_spare: std::cell::RefCell<LocalPoints>,
     /// Chunk bounds of `probe_sub` and of a chain's points near its elbow,
     /// for the all-round searches of a recovery.
     sub_bounds: ChunkBounds,
@@ -238,10 +255,8 @@ impl Tracker {
             profile,
             state,
             series,
-            probe: LocalPoints::default(),
-            probe_sub: LocalPoints::default(),
-            focus: Default::default(),
-            focus_spare: Default::default(),
+            sc: Scratch::default(),
+            chain_scratch: Vec::new(),
             limb_history: Default::default(),
             recoveries: 0,
             chain_recoveries: 0,
@@ -255,8 +270,6 @@ impl Tracker {
             last_good: state,
             relocations: 0,
             centre_scratch: Default::default(),
-            sub_bounds: ChunkBounds::default(),
-            near_bounds: ChunkBounds::default(),
         };
         t.girdle_cos = girdle_cos;
         t.push_state();
@@ -382,7 +395,7 @@ impl Tracker {
         reach: f64,
         torso: Option<(DVec3, DVec3, f64)>,
     ) {
-        let mut probe = std::mem::take(&mut self.probe);
+        let mut probe = std::mem::take(&mut self.sc.probe);
         gather_segment_weighted(
             &mut probe,
             hull,
@@ -395,13 +408,13 @@ impl Tracker {
             &self.claims,
             self.params.claimed_weight as f32,
         );
-        probe.subsample_into(4, &mut self.probe_sub);
-        self.probe = probe;
+        probe.subsample_into(4, &mut self.sc.probe_sub);
+        self.sc.probe = probe;
     }
 
     /// The search objective: eq 8, less the core penalty. `r` includes the tolerance.
     fn score(&self, start: DVec3, dir: DVec3, len: f64, r: f64) -> (f64, u32) {
-        score_on(&self.probe, &self.params, start, dir, len, r)
+        score_on(&self.sc.probe, &self.params, start, dir, len, r)
     }
 }
 
@@ -550,6 +563,7 @@ impl Tracker {
     /// Steps 2–3 for one cylinder: searches the cylinder rotation around the
     /// predicted direction and returns the best direction and its eq 8 count.
     /// `penalty` scores a candidate direction (0 when allowed).
+    #[allow(clippy::too_many_arguments)]
     fn search_direction(
         &self,
         start: DVec3,
@@ -558,122 +572,149 @@ impl Tracker {
         r: f64,
         ext: f64,
         alt: Option<DVec3>,
-        penalty: &dyn Fn(DVec3) -> f64,
+        penalty: Penalty,
     ) -> (DVec3, u32, f64) {
-        let (e1, e2) = basis(pred);
-        let step0 = (self.params.step_deg * self.widen).to_radians();
-        let min_step = self.params.min_step_deg.to_radians();
-        // Turning away from the prediction costs a little, relative to the
-        // fit there: 5 % of it at 20° (ties and flat optima stay put).
-        let cost = |reference: f64, a: f64, b: f64| {
-            reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2)
-        };
-        let eval_on = |probe: &LocalPoints, reference: f64, a: f64, b: f64| -> (f64, u32, DVec3) {
-            let d = tilt(pred, e1, e2, a, b);
-            let (sc, c) = score_on(probe, &self.params, start - d * ext, d, len + ext, r);
-            (sc - cost(reference, a, b) - reference * penalty(d), c, d)
-        };
-        // Coarse stage on the subsample: a ±2-step grid, and the direction
-        // the bone had last time (a prediction can overshoot a reversal).
-        let sub = &self.probe_sub;
-        let ref_sub = score_on(sub, &self.params, start - pred * ext, pred, len + ext, r)
-            .0
-            .abs()
-            .max(1.0);
-        let mut coarse = (0.0, 0.0, f64::MIN);
-        let mut consider = |a: f64, b: f64| {
-            let e = eval_on(sub, ref_sub, a, b);
-            if e.0 > coarse.2 {
-                coarse = (a, b, e.0);
-            }
-        };
-        for i in -2..=2 {
-            for k in -2..=2 {
-                consider(i as f64 * step0, k as f64 * step0);
-            }
-        }
-        if let Some(alt) = alt {
-            let rho = pred.dot(alt).clamp(-1.0, 1.0).acos();
-            if rho > 1e-3 && rho < 3.0 {
-                let k = pred.cross(alt).normalize();
-                consider(-rho * k.dot(e2), rho * k.dot(e1));
-            }
-        }
-        // Fine stage on the full probe, halving the step.
-        let reference = self
-            .score(start - pred * ext, pred, len + ext, r)
-            .0
-            .abs()
-            .max(1.0);
-        // Each round scores the best direction's four neighbours one step
-        // away on the probe's points near them only (`focus`): the voxels
-        // within reach of any direction within `bound` (a chord) of the focus
-        // centre. A candidate outside it is scored on the whole probe, so the
-        // narrowing never changes a score.
-        let mut focus = self.focus.borrow_mut();
-        let outer = contributing_radius(&self.params, r) + 1.0;
-        let arm = len.max(ext);
-        let mut centre: Option<(DVec3, f64)> = None;
-        let covered = |centre: Option<(DVec3, f64)>, d: DVec3, margin: f64| {
-            centre.is_some_and(|(c, bound)| (d - c).length() + margin <= bound)
-        };
-        // A new focus inside the old one (every direction it covers the old
-        // covered too) is selected from the old focus, else from the probe.
-        let mut spare = std::mem::take(&mut *self.focus_spare.borrow_mut());
-        let mut refocus =
-            |focus: &mut LocalPoints, old: Option<(DVec3, f64)>, d: DVec3, bound: f64| {
-                let s = (start - d * ext).as_vec3() - self.probe.anchor;
-                let e = (start + d * len).as_vec3() - self.probe.anchor;
-                let lim = (outer + arm * bound) as f32;
-                if covered(old, d, bound) {
-                    std::mem::swap(focus, &mut spare);
-                    spare.select_near_segment(s, e, lim, focus);
-                } else {
-                    self.probe.select_near_segment(s, e, lim, focus);
-                }
-                Some((d, bound))
-            };
-        let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, a: f64, b: f64| {
-            let d = tilt(pred, e1, e2, a, b);
-            let probe = if covered(centre, d, 0.0) {
-                focus
-            } else {
-                &self.probe
-            };
-            eval_on(probe, reference, a, b)
-        };
-        let mut best = (coarse.0, coarse.1, eval(&focus, centre, coarse.0, coarse.1));
-        let mut step = step0 / 2.0;
-        while step >= min_step {
-            // Every neighbour lies within `step` (an angle, so a longer chord
-            // than any) of the best direction.
-            let d = best.2.2;
-            if !covered(centre, d, 1.1 * step)
-                || centre.is_some_and(|(_, bound)| bound > 6.0 * step)
-            {
-                centre = refocus(&mut focus, centre, d, 3.0 * step);
-            }
-            let mut moved = false;
-            for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
-                let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
-                let e = eval(&focus, centre, a, b);
-                if e.0 > best.2.0 {
-                    best = (a, b, e);
-                    moved = true;
-                }
-            }
-            if !moved {
-                step /= 2.0;
-            }
-        }
-        *self.focus_spare.borrow_mut() = spare;
-        // Through the cylinder's own parameters (eqs 6–7), as the paper does.
-        let (theta, psi) = crate::body::angles(best.2.2);
-        let (alpha, beta) = cylinder_from_skeleton(theta, psi);
-        let (theta, psi) = skeleton_from_cylinder(alpha, beta);
-        (direction(theta, psi), best.2.1, best.2.0)
+        search_direction_in(
+            &self.params,
+            self.widen,
+            &self.sc,
+            start,
+            pred,
+            len,
+            r,
+            ext,
+            alt,
+            penalty,
+        )
     }
+}
 
+/// [`Tracker::search_direction`] on the buffers `sc` (its probe gathered),
+/// with the tracker's settings and search widening.
+#[allow(clippy::too_many_arguments)]
+fn search_direction_in(
+    params: &TrackParams,
+    widen: f64,
+    sc: &Scratch,
+    start: DVec3,
+    pred: DVec3,
+    len: f64,
+    r: f64,
+    ext: f64,
+    alt: Option<DVec3>,
+    penalty: Penalty,
+) -> (DVec3, u32, f64) {
+    let (e1, e2) = basis(pred);
+    let step0 = (params.step_deg * widen).to_radians();
+    let min_step = params.min_step_deg.to_radians();
+    // Turning away from the prediction costs a little, relative to the
+    // fit there: 5 % of it at 20° (ties and flat optima stay put).
+    let cost = |reference: f64, a: f64, b: f64| {
+        reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2)
+    };
+    let eval_on = |probe: &LocalPoints, reference: f64, a: f64, b: f64| -> (f64, u32, DVec3) {
+        let d = tilt(pred, e1, e2, a, b);
+        let (sc, c) = score_on(probe, params, start - d * ext, d, len + ext, r);
+        (sc - cost(reference, a, b) - reference * penalty(d), c, d)
+    };
+    // Coarse stage on the subsample: a ±2-step grid, and the direction
+    // the bone had last time (a prediction can overshoot a reversal).
+    let sub = &sc.probe_sub;
+    let ref_sub = score_on(sub, params, start - pred * ext, pred, len + ext, r)
+        .0
+        .abs()
+        .max(1.0);
+    let mut coarse = (0.0, 0.0, f64::MIN);
+    let mut consider = |a: f64, b: f64| {
+        let e = eval_on(sub, ref_sub, a, b);
+        if e.0 > coarse.2 {
+            coarse = (a, b, e.0);
+        }
+    };
+    for i in -2..=2 {
+        for k in -2..=2 {
+            consider(i as f64 * step0, k as f64 * step0);
+        }
+    }
+    if let Some(alt) = alt {
+        let rho = pred.dot(alt).clamp(-1.0, 1.0).acos();
+        if rho > 1e-3 && rho < 3.0 {
+            let k = pred.cross(alt).normalize();
+            consider(-rho * k.dot(e2), rho * k.dot(e1));
+        }
+    }
+    // Fine stage on the full probe, halving the step.
+    let reference = score_on(&sc.probe, params, start - pred * ext, pred, len + ext, r)
+        .0
+        .abs()
+        .max(1.0);
+    // Each round scores the best direction's four neighbours one step
+    // away on the probe's points near them only (`focus`): the voxels
+    // within reach of any direction within `bound` (a chord) of the focus
+    // centre. A candidate outside it is scored on the whole probe, so the
+    // narrowing never changes a score.
+    let mut focus = sc.focus.borrow_mut();
+    let outer = contributing_radius(params, r) + 1.0;
+    let arm = len.max(ext);
+    let mut centre: Option<(DVec3, f64)> = None;
+    let covered = |centre: Option<(DVec3, f64)>, d: DVec3, margin: f64| {
+        centre.is_some_and(|(c, bound)| (d - c).length() + margin <= bound)
+    };
+    // A new focus inside the old one (every direction it covers the old
+    // covered too) is selected from the old focus, else from the probe.
+    let mut spare = std::mem::take(&mut *sc.focus_spare.borrow_mut());
+    let mut refocus = |focus: &mut LocalPoints, old: Option<(DVec3, f64)>, d: DVec3, bound: f64| {
+        let s = (start - d * ext).as_vec3() - sc.probe.anchor;
+        let e = (start + d * len).as_vec3() - sc.probe.anchor;
+        let lim = (outer + arm * bound) as f32;
+        if covered(old, d, bound) {
+            std::mem::swap(focus, &mut spare);
+            spare.select_near_segment(s, e, lim, focus);
+        } else {
+            sc.probe.select_near_segment(s, e, lim, focus);
+        }
+        Some((d, bound))
+    };
+    let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, a: f64, b: f64| {
+        let d = tilt(pred, e1, e2, a, b);
+        let probe = if covered(centre, d, 0.0) {
+            focus
+        } else {
+            &sc.probe
+        };
+        eval_on(probe, reference, a, b)
+    };
+    let mut best = (coarse.0, coarse.1, eval(&focus, centre, coarse.0, coarse.1));
+    let mut step = step0 / 2.0;
+    while step >= min_step {
+        // Every neighbour lies within `step` (an angle, so a longer chord
+        // than any) of the best direction.
+        let d = best.2.2;
+        if !covered(centre, d, 1.1 * step) || centre.is_some_and(|(_, bound)| bound > 6.0 * step) {
+            centre = refocus(&mut focus, centre, d, 3.0 * step);
+        }
+        let mut moved = false;
+        for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+            let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
+            let e = eval(&focus, centre, a, b);
+            if e.0 > best.2.0 {
+                best = (a, b, e);
+                moved = true;
+            }
+        }
+        if !moved {
+            step /= 2.0;
+        }
+    }
+    *sc.focus_spare.borrow_mut() = spare;
+    // Through the cylinder's own parameters (eqs 6–7), as the paper does.
+    let (theta, psi) = crate::body::angles(best.2.2);
+    let (alpha, beta) = cylinder_from_skeleton(theta, psi);
+    let (theta, psi) = skeleton_from_cylinder(alpha, beta);
+    (direction(theta, psi), best.2.1, best.2.0)
+}
+
+impl Tracker {
     /// One hierarchical pass (steps 2–4 for every joint, root first) from
     /// `pred`. The root is placed with the cylinders in `root_parts` (and the
     /// head); `scale` shrinks every search range (a refining pass).
@@ -1043,8 +1084,8 @@ impl Tracker {
             None,
         );
         let head_score = |t: &Self, d: DVec3| {
-            let c = (np + d * head_len).as_vec3() - t.probe.anchor;
-            t.probe.count_sphere(c, head_r as f32)
+            let c = (np + d * head_len).as_vec3() - t.sc.probe.anchor;
+            t.sc.probe.count_sphere(c, head_r as f32)
         };
         let hd = search_sphere_dir(
             |d| head_score(self, d) as f64,
@@ -1289,14 +1330,14 @@ impl Tracker {
         left: DVec3,
     ) -> Option<f64> {
         let (e1, e2) = basis(spine);
-        self.probe.gather(
+        self.sc.probe.gather(
             hull,
             centre.as_vec3(),
             (half_height.hypot(radius)) as f32,
             |_| false,
         );
         let (mut sxx, mut sxy, mut syy, mut n) = (0.0, 0.0, 0.0, 0usize);
-        for p in self.probe.points() {
+        for p in self.sc.probe.points() {
             let q = p.as_dvec3() - centre;
             if q.dot(spine).abs() > half_height {
                 continue;
@@ -1422,7 +1463,7 @@ impl Tracker {
         len: f64,
         cyl: Cylinder,
         exclude: Option<(DVec3, DVec3, f64)>,
-        penalty: &dyn Fn(DVec3) -> f64,
+        penalty: Penalty,
     ) -> (DVec3, u32) {
         self.search_limb_ext(hull, start, pred, last, len, cyl, 0.0, exclude, penalty)
     }
@@ -1439,7 +1480,7 @@ impl Tracker {
         cyl: Cylinder,
         ext: f64,
         exclude: Option<(DVec3, DVec3, f64)>,
-        penalty: &dyn Fn(DVec3) -> f64,
+        penalty: Penalty,
     ) -> (DVec3, u32) {
         let r = self.radius(cyl);
         let sweep = (2.5 * self.params.step_deg * self.widen)
@@ -1465,11 +1506,11 @@ impl Tracker {
             self.recoveries += 1;
             self.gather(hull, start, start, r, len + ext + 10.0, exclude);
             let mut best = (f64::MIN, d);
-            let mut bounds = std::mem::take(&mut self.sub_bounds);
-            self.probe_sub.bound_chunks(&mut bounds);
+            let mut bounds = std::mem::take(&mut self.sc.sub_bounds);
+            self.sc.probe_sub.bound_chunks(&mut bounds);
             for cand in fibonacci_sphere(self.params.recover_directions) {
                 let (sc, _) = score_on_pruned(
-                    &self.probe_sub,
+                    &self.sc.probe_sub,
                     &bounds,
                     &self.params,
                     start - cand * ext,
@@ -1482,7 +1523,7 @@ impl Tracker {
                     best = (sc, cand);
                 }
             }
-            self.sub_bounds = bounds;
+            self.sc.sub_bounds = bounds;
             let (d2, n2, sc2) = self.search_direction(start, best.1, len, r, ext, Some(d), penalty);
             // Re-acquire only on evidence as strong as the limb usually
             // gives: a limb hidden in the torso coasts on its prediction.
@@ -1521,9 +1562,10 @@ impl Tracker {
         if !probe_holds_it {
             self.gather(hull, start, start + d * len, r, 5.0, exclude);
         }
-        let s = start.as_vec3() - self.probe.anchor;
+        let s = start.as_vec3() - self.sc.probe.anchor;
         let mut claims = std::mem::take(&mut self.claims);
-        self.probe
+        self.sc
+            .probe
             .claim_cylinder(s, d.as_vec3(), len as f32, r as f32, &mut claims);
         self.claims = claims;
     }
@@ -1541,7 +1583,9 @@ impl Tracker {
     /// joint first, then alternatives the girdle allows), the best few
     /// upper-bone directions all around it, each with its best lower bone,
     /// scored together. Returns the start's index and the pair when it
-    /// explains more voxels than `current` (from `starts[0]`) does.
+    /// explains more voxels than `current` (from `starts[0]`) does. The
+    /// starts are searched in parallel (rayon), each in its own buffers, and
+    /// compared in order: the same choice as one loop.
     #[allow(clippy::too_many_arguments)]
     fn recover_chain(
         &mut self,
@@ -1550,26 +1594,77 @@ impl Tracker {
         current: (DVec3, DVec3),
         bones: [(f64, Cylinder); 2],
         exclude: Option<(DVec3, DVec3, f64)>,
-        pen_upper: &dyn Fn(DVec3) -> f64,
-        pen_lower: &dyn Fn(DVec3, DVec3) -> f64,
+        pen_upper: Penalty,
+        pen_lower: PairPenalty,
     ) -> Option<(usize, DVec3, DVec3)> {
         let [(l1, c1), (l2, c2)] = bones;
         let (r1, r2) = (self.radius(c1), self.radius(c2));
-        let total = |t: &Self, start: DVec3, u: DVec3, f: DVec3| {
-            let a = score_on(&t.probe, &t.params, start, u, l1, r1).0;
-            let b = score_on(&t.probe, &t.params, start + u * l1, f, l2, r2).0;
+        let params = &self.params;
+        let total = |probe: &LocalPoints, start: DVec3, u: DVec3, f: DVec3| {
+            let a = score_on(probe, params, start, u, l1, r1).0;
+            let b = score_on(probe, params, start + u * l1, f, l2, r2).0;
             let s = a + b;
             s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0)
         };
-        let mut now = f64::MIN;
+        // One set of buffers per rayon worker (each searches every
+        // `workers`-th start in turn); a start's result does not depend on
+        // which buffers held what before.
+        let workers = rayon::current_num_threads().clamp(1, starts.len().max(1));
+        let mut pool = std::mem::take(&mut self.chain_scratch);
+        if pool.len() < workers {
+            pool.resize_with(workers, Scratch::default);
+        }
+        let (widen, claims) = (self.widen, &self.claims);
+        let claimed_weight = params.claimed_weight as f32;
+        // Per start: the score of `current` (first start only), then the
+        // best chain and its score.
+        let search = |sc: &mut Scratch, k: usize| {
+            let start = starts[k];
+            gather_segment_weighted(
+                &mut sc.probe,
+                hull,
+                start,
+                start,
+                r1.max(r2),
+                l1 + l2 + 10.0,
+                exclude,
+                1,
+                claims,
+                claimed_weight,
+            );
+            sc.probe.subsample_into(4, &mut sc.probe_sub);
+            let now = if k == 0 {
+                total(&sc.probe, start, current.0, current.1)
+            } else {
+                f64::MIN
+            };
+            let (u, f) = best_chain_in(
+                params,
+                widen,
+                sc,
+                start,
+                [(l1, r1), (l2, r2)],
+                pen_upper,
+                pen_lower,
+            );
+            (now, total(&sc.probe, start, u, f), u, f)
+        };
+        let mut found: Vec<(usize, (f64, f64, DVec3, DVec3))> = pool[..workers]
+            .par_iter_mut()
+            .enumerate()
+            .flat_map_iter(|(w, sc)| {
+                (w..starts.len())
+                    .step_by(workers)
+                    .map(|k| (k, search(sc, k)))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        found.sort_by_key(|x| x.0);
+        let found: Vec<(f64, f64, DVec3, DVec3)> = found.into_iter().map(|x| x.1).collect();
+        self.chain_scratch = pool;
+        let now = found.first().map_or(f64::MIN, |x| x.0);
         let mut best: Option<(f64, usize, DVec3, DVec3)> = None;
-        for (k, &start) in starts.iter().enumerate() {
-            self.gather(hull, start, start, r1.max(r2), l1 + l2 + 10.0, exclude);
-            if k == 0 {
-                now = total(self, start, current.0, current.1);
-            }
-            let (u, f) = self.best_chain(start, bones, pen_upper, pen_lower);
-            let new = total(self, start, u, f);
+        for (k, &(_, new, u, f)) in found.iter().enumerate() {
             // Moving the chain's root joint is a hypothesis of its own: it
             // has to explain clearly more than the chain from where it was.
             let margin = if k == 0 {
@@ -1588,70 +1683,6 @@ impl Tracker {
             .then_some((k, u, f))
     }
 
-    /// The best chain from `start` on the gathered probe: coarse directions
-    /// all around, then refined.
-    fn best_chain(
-        &mut self,
-        start: DVec3,
-        bones: [(f64, Cylinder); 2],
-        pen_upper: &dyn Fn(DVec3) -> f64,
-        pen_lower: &dyn Fn(DVec3, DVec3) -> f64,
-    ) -> (DVec3, DVec3) {
-        let [(l1, c1), (l2, c2)] = bones;
-        let (r1, r2) = (self.radius(c1), self.radius(c2));
-        let n = self.params.recover_directions / 2;
-        let (mut bounds, mut near_bounds) = (
-            std::mem::take(&mut self.sub_bounds),
-            std::mem::take(&mut self.near_bounds),
-        );
-        self.probe_sub.bound_chunks(&mut bounds);
-        let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
-            .map(|u| {
-                let sc =
-                    score_on_pruned(&self.probe_sub, &bounds, &self.params, start, u, l1, r1).0;
-                (sc - pen_upper(u) * sc.abs().max(1.0), u)
-            })
-            .collect();
-        ups.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let mut picked: Vec<DVec3> = Vec::new();
-        for (_, u) in &ups {
-            if picked.iter().all(|p| p.dot(*u) < 0.96) {
-                picked.push(*u);
-            }
-            if picked.len() == 6 {
-                break;
-            }
-        }
-        // Each upper bone is scored once; its lower bones only on the
-        // subsample's points within reach of its far end (all they can touch).
-        let mut best = (f64::MIN, DVec3::Z, DVec3::Z);
-        let reach2 = l2 + contributing_radius(&self.params, r2) + 1.0;
-        let mut near = std::mem::take(&mut *self.focus.borrow_mut());
-        for u in picked {
-            let a = score_on_pruned(&self.probe_sub, &bounds, &self.params, start, u, l1, r1).0;
-            let elbow = start + u * l1;
-            let e = elbow.as_vec3() - self.probe_sub.anchor;
-            self.probe_sub
-                .select_near_segment(e, e, reach2 as f32, &mut near);
-            near.bound_chunks(&mut near_bounds);
-            for f in fibonacci_sphere(n) {
-                let b = score_on_pruned(&near, &near_bounds, &self.params, elbow, f, l2, r2).0;
-                let s = a + b;
-                let sc = s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0);
-                if sc > best.0 {
-                    best = (sc, u, f);
-                }
-            }
-        }
-        *self.focus.borrow_mut() = near;
-        (self.sub_bounds, self.near_bounds) = (bounds, near_bounds);
-        let (_, u, f) = best;
-        let (u, _, _) = self.search_direction(start, u, l1, r1, 0.0, None, pen_upper);
-        let elbow = start + u * l1;
-        let (f, _, _) = self.search_direction(elbow, f, l2, r2, 0.0, None, &|d| pen_lower(u, d));
-        (u, f)
-    }
-
     fn push_limb(&mut self, cyl: Cylinder, score: f64) {
         let h = &mut self.limb_history[cyl.index()];
         h.push(score);
@@ -1659,6 +1690,74 @@ impl Tracker {
             h.remove(0);
         }
     }
+}
+
+/// The best chain from `start` on the probe gathered in `sc`: coarse
+/// directions all around, then refined. `bones`: length and radius (with
+/// the tolerance) of the upper and lower bone.
+#[allow(clippy::too_many_arguments)]
+fn best_chain_in(
+    params: &TrackParams,
+    widen: f64,
+    sc: &mut Scratch,
+    start: DVec3,
+    bones: [(f64, f64); 2],
+    pen_upper: Penalty,
+    pen_lower: PairPenalty,
+) -> (DVec3, DVec3) {
+    let [(l1, r1), (l2, r2)] = bones;
+    let n = params.recover_directions / 2;
+    let (mut bounds, mut near_bounds) = (
+        std::mem::take(&mut sc.sub_bounds),
+        std::mem::take(&mut sc.near_bounds),
+    );
+    sc.probe_sub.bound_chunks(&mut bounds);
+    let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
+        .map(|u| {
+            let s = score_on_pruned(&sc.probe_sub, &bounds, params, start, u, l1, r1).0;
+            (s - pen_upper(u) * s.abs().max(1.0), u)
+        })
+        .collect();
+    ups.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut picked: Vec<DVec3> = Vec::new();
+    for (_, u) in &ups {
+        if picked.iter().all(|p| p.dot(*u) < 0.96) {
+            picked.push(*u);
+        }
+        if picked.len() == 6 {
+            break;
+        }
+    }
+    // Each upper bone is scored once; its lower bones only on the
+    // subsample's points within reach of its far end (all they can touch).
+    let mut best = (f64::MIN, DVec3::Z, DVec3::Z);
+    let reach2 = l2 + contributing_radius(params, r2) + 1.0;
+    let mut near = std::mem::take(&mut *sc.focus.borrow_mut());
+    for u in picked {
+        let a = score_on_pruned(&sc.probe_sub, &bounds, params, start, u, l1, r1).0;
+        let elbow = start + u * l1;
+        let e = elbow.as_vec3() - sc.probe_sub.anchor;
+        sc.probe_sub
+            .select_near_segment(e, e, reach2 as f32, &mut near);
+        near.bound_chunks(&mut near_bounds);
+        for f in fibonacci_sphere(n) {
+            let b = score_on_pruned(&near, &near_bounds, params, elbow, f, l2, r2).0;
+            let s = a + b;
+            let v = s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0);
+            if v > best.0 {
+                best = (v, u, f);
+            }
+        }
+    }
+    *sc.focus.borrow_mut() = near;
+    (sc.sub_bounds, sc.near_bounds) = (bounds, near_bounds);
+    let (_, u, f) = best;
+    let (u, _, _) = search_direction_in(params, widen, sc, start, u, l1, r1, 0.0, None, pen_upper);
+    let elbow = start + u * l1;
+    let (f, _, _) = search_direction_in(params, widen, sc, elbow, f, l2, r2, 0.0, None, &|d| {
+        pen_lower(u, d)
+    });
+    (u, f)
 }
 
 /// The signed angle about `axis` from `a` to `b`, both projected onto the
