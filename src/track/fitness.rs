@@ -392,7 +392,7 @@ impl LocalPoints {
                 return unsafe { shell_score_avx2(self, &k, start, dir, core_weight) };
             }
         }
-        let _ = pruned;
+        let _ = pruned; // read by the AVX-512 build only
         shell_score_kernel(self, &k, start, dir, core_weight)
     }
 
