@@ -140,23 +140,7 @@ impl LocalPoints {
                 if d2 > r2 || exclude(*p) {
                     continue;
                 }
-                // Every `stride`-th accepted point, counted down (no division).
-                left -= 1;
-                if left > 0 {
-                    continue;
-                }
-                left = stride;
-                let gi = first + i;
-                self.x.push(q.x);
-                self.y.push(q.y);
-                self.z.push(q.z);
-                self.d2.push(d2);
-                self.w.push(if claims.get(gi).copied().unwrap_or(0) != 0 {
-                    claimed_weight
-                } else {
-                    1.0
-                });
-                self.idx.push(gi as u32);
+                self.keep_every(stride, &mut left, first + i, q, d2, claims, claimed_weight);
             }
         });
     }
@@ -215,21 +199,50 @@ impl LocalPoints {
         if d2 > k.r2 || k.cap.excludes(p) {
             return;
         }
+        self.keep_every(k.stride, left, gi, q, d2, claims, k.claimed_weight);
+    }
+
+    /// Keeps every `stride`-th accepted point (`left` counts down, no
+    /// division): `q` relative to the anchor, `gi` its index in the hull's
+    /// surface list, weighted by `claimed_weight` when `claims` flags it.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn keep_every(
+        &mut self,
+        stride: usize,
+        left: &mut usize,
+        gi: usize,
+        q: Vec3,
+        d2: f32,
+        claims: &[u8],
+        claimed_weight: f32,
+    ) {
         *left -= 1;
         if *left > 0 {
             return;
         }
-        *left = k.stride;
+        *left = stride;
         self.x.push(q.x);
         self.y.push(q.y);
         self.z.push(q.z);
         self.d2.push(d2);
         self.w.push(if claims.get(gi).copied().unwrap_or(0) != 0 {
-            k.claimed_weight
+            claimed_weight
         } else {
             1.0
         });
         self.idx.push(gi as u32);
+    }
+
+    /// The length of the arrays a score reads (all equal when built here).
+    #[inline(always)]
+    fn score_len(&self) -> usize {
+        self.x
+            .len()
+            .min(self.y.len())
+            .min(self.z.len())
+            .min(self.d2.len())
+            .min(self.w.len())
     }
 
     /// Makes every array at least `n` long (the compaction's scratch room).
@@ -475,12 +488,7 @@ fn shell_score_avx2(
     core_weight: f32,
 ) -> (f32, u32) {
     use std::arch::x86_64::*;
-    let n =
-        p.x.len()
-            .min(p.y.len())
-            .min(p.z.len())
-            .min(p.d2.len())
-            .min(p.w.len());
+    let n = p.score_len();
     let full = n / LANES * LANES;
     let mut score = [0f32; LANES];
     let mut count = [0u32; LANES];

@@ -301,26 +301,12 @@ unsafe fn store(out: &mut LocalPoints, m: usize, keep: __mmask16, v: [__m512; 5]
     // SAFETY: the caller guarantees room for 16 floats (or u32s) at m in
     // every array; the compressed vectors are stored whole.
     unsafe {
-        _mm512_storeu_ps(
-            out.x.as_mut_ptr().add(m),
-            _mm512_maskz_compress_ps(keep, v[0]),
-        );
-        _mm512_storeu_ps(
-            out.y.as_mut_ptr().add(m),
-            _mm512_maskz_compress_ps(keep, v[1]),
-        );
-        _mm512_storeu_ps(
-            out.z.as_mut_ptr().add(m),
-            _mm512_maskz_compress_ps(keep, v[2]),
-        );
-        _mm512_storeu_ps(
-            out.d2.as_mut_ptr().add(m),
-            _mm512_maskz_compress_ps(keep, v[3]),
-        );
-        _mm512_storeu_ps(
-            out.w.as_mut_ptr().add(m),
-            _mm512_maskz_compress_ps(keep, v[4]),
-        );
+        for (dst, v) in [&mut out.x, &mut out.y, &mut out.z, &mut out.d2, &mut out.w]
+            .into_iter()
+            .zip(v)
+        {
+            _mm512_storeu_ps(dst.as_mut_ptr().add(m), _mm512_maskz_compress_ps(keep, v));
+        }
         _mm512_storeu_si512(
             out.idx.as_mut_ptr().add(m).cast(),
             _mm512_maskz_compress_epi32(keep, idx),
@@ -341,12 +327,7 @@ pub(super) fn shell_score(
     core_weight: f32,
     pruned: Option<&ChunkBounds>,
 ) -> (f32, u32) {
-    let n =
-        p.x.len()
-            .min(p.y.len())
-            .min(p.z.len())
-            .min(p.d2.len())
-            .min(p.w.len());
+    let n = p.score_len();
     let full = n / 16 * 16;
     let set = _mm512_set1_ps;
     let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
