@@ -173,41 +173,74 @@ fn fast_replay_is_deterministic() {
     }
 }
 
+/// A walk rendered through paper16 into `dir`, and a reconstructor that
+/// carves its framesets.
+struct CarvedWalk {
+    reader: voxcap_core::session::SessionReader,
+    rec: voxcap::reconstruct::Reconstructor,
+    scratch: Vec<u8>,
+    bufs: Vec<Vec<u8>>,
+}
+
+impl CarvedWalk {
+    fn render(dir: &Path, frames: usize) -> (Config, CarvedWalk) {
+        use voxcap::reconstruct::{Reconstructor, background_from_session};
+        let rig =
+            Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/paper16.toml"))
+                .unwrap();
+        let cfg = Config::embedded();
+        let s = dir.join("s");
+        common::render(&rig, "builtin:walk", frames, cfg.volume, &s);
+        let reader = voxcap_core::session::SessionReader::open(&s).unwrap();
+        let bg = background_from_session(&reader, &cfg.raw.silhouette).unwrap();
+        let rec =
+            Reconstructor::new(&rig, &cfg.volume, &cfg.raw.silhouette, &cfg.raw.carve, bg).unwrap();
+        let bufs = vec![Vec::new(); rig.cameras.len()];
+        let walk = CarvedWalk {
+            reader,
+            rec,
+            scratch: Vec::new(),
+            bufs,
+        };
+        (cfg, walk)
+    }
+
+    /// The first frameset after the empty room.
+    fn first(&self) -> usize {
+        self.reader.manifest().background_framesets as usize
+    }
+
+    /// Carves frameset `i`.
+    fn carve(&mut self, i: usize) -> &voxcap::carve::Hull {
+        for (c, b) in self.bufs.iter_mut().enumerate() {
+            self.reader
+                .read_frame(i, c as u16, &mut self.scratch, b)
+                .unwrap();
+        }
+        let frames: Vec<Option<&[u8]>> = self.bufs.iter().map(|b| Some(b.as_slice())).collect();
+        self.rec.process(&frames).unwrap()
+    }
+}
+
 /// A fit that has drifted off the person (here: put 400 mm beside them, as
 /// after a long loss) is tried again from the middle of the hull, and that
 /// second fit is taken because it explains the voxels.
 #[test]
 fn a_fit_beside_the_person_is_relocated_onto_them() {
-    use voxcap::reconstruct::{Reconstructor, background_from_session};
-    use voxcap_core::session::SessionReader;
     use voxcap_core::skeleton::Joint;
     let dir = tempfile::tempdir().unwrap();
-    let rig =
-        Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/paper16.toml")).unwrap();
-    let cfg = Config::embedded();
-    let s = dir.path().join("s");
-    common::render(&rig, "builtin:walk", 40, cfg.volume, &s);
-    let r = SessionReader::open(&s).unwrap();
-    let bg = background_from_session(&r, &cfg.raw.silhouette).unwrap();
-    let mut rec =
-        Reconstructor::new(&rig, &cfg.volume, &cfg.raw.silhouette, &cfg.raw.carve, bg).unwrap();
-    let truth = r.read_truth().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
+    let truth = walk.reader.read_truth().unwrap();
     let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
-    let (mut scratch, mut bufs) = (Vec::new(), vec![Vec::new(); rig.cameras.len()]);
     let mut tracker = None;
-    let first = r.manifest().background_framesets as usize;
-    for i in first..r.len() {
-        for (c, b) in bufs.iter_mut().enumerate() {
-            r.read_frame(i, c as u16, &mut scratch, b).unwrap();
-        }
-        let frames: Vec<Option<&[u8]>> = bufs.iter().map(|b| Some(b.as_slice())).collect();
-        rec.process(&frames).unwrap();
+    let first = walk.first();
+    for i in first..walk.reader.len() {
+        let pulse = walk.reader.frameset(i).pulse;
+        let hull = walk.carve(i);
         let Some(t) = tracker.as_mut() else {
-            tracker =
-                voxcap::pipeline::start_tracker(&rec.hull, cfg.volume.voxel_mm, None, &params);
+            tracker = voxcap::pipeline::start_tracker(hull, cfg.volume.voxel_mm, None, &params);
             continue;
         };
-        let pulse = r.frameset(i).pulse;
         let true_root = truth
             .iter()
             .find(|t| t.pulse == pulse)
@@ -218,7 +251,7 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
             let mut off = *t.state();
             off.root.x += 400.0;
             t.reset(off);
-            let out = t.track(&rec.hull);
+            let out = t.track(hull);
             let err = (out.joints.get(Joint::Root) - true_root).length();
             assert_eq!(t.relocations, 1, "the displaced fit was tried again");
             assert!(
@@ -227,7 +260,7 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
             );
             return;
         }
-        t.track(&rec.hull);
+        t.track(hull);
     }
     panic!("the session ended before the displacement");
 }
@@ -239,26 +272,10 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
 #[test]
 fn the_capsule_gather_equals_the_closure_gather() {
     use glam::Vec3;
-    use voxcap::reconstruct::{Reconstructor, background_from_session};
     use voxcap::track::fitness::{Capsule, LocalPoints};
-    use voxcap_core::session::SessionReader;
     let dir = tempfile::tempdir().unwrap();
-    let rig =
-        Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rigs/paper16.toml")).unwrap();
-    let cfg = Config::embedded();
-    let s = dir.path().join("s");
-    common::render(&rig, "builtin:walk", 2, cfg.volume, &s);
-    let r = SessionReader::open(&s).unwrap();
-    let bg = background_from_session(&r, &cfg.raw.silhouette).unwrap();
-    let mut rec =
-        Reconstructor::new(&rig, &cfg.volume, &cfg.raw.silhouette, &cfg.raw.carve, bg).unwrap();
-    let (mut scratch, mut bufs) = (Vec::new(), vec![Vec::new(); rig.cameras.len()]);
-    let i = r.manifest().background_framesets as usize;
-    for (c, b) in bufs.iter_mut().enumerate() {
-        r.read_frame(i, c as u16, &mut scratch, b).unwrap();
-    }
-    let frames: Vec<Option<&[u8]>> = bufs.iter().map(|b| Some(b.as_slice())).collect();
-    let hull = rec.process(&frames).unwrap().clone();
+    let (_, mut walk) = CarvedWalk::render(dir.path(), 2);
+    let hull = walk.carve(walk.first()).clone();
     let n = hull.surface_count();
     assert!(n > 10_000, "a person's hull: {n} surface voxels");
     let mut rng = voxcap_core::rng::Rng::new(3);
