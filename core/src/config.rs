@@ -653,9 +653,12 @@ pub struct SimulateConfig {
     /// background model learns from them).
     #[serde(default = "default_bg_pulses")]
     pub background_pulses: u64,
-    /// Seconds of the person (T-pose, blend, motion) before it loops. Later
-    /// passes start at the motion (the T-pose opens the run only), and the
-    /// last second blends into the motion's first frame: no jump at the loop.
+    /// At most this many seconds of the person (T-pose, blend, motion)
+    /// before it loops. Later passes start at the motion (the T-pose opens
+    /// the run only). The loop ends, within the second half of the motion,
+    /// where the motion comes nearest to its first frame in pose and speed
+    /// (a walk on a circle loops after whole laps), and its last second
+    /// blends into that frame: no jump at the loop.
     #[serde(default = "default_loop_s")]
     pub loop_s: f64,
 }

@@ -27,8 +27,9 @@ pub struct Scene {
     pub background: u64,
     /// The person's poses, one per pulse after the background: the T-pose,
     /// the blend into the motion, the motion. Later passes loop from
-    /// `loop_start` (the motion's first frame), and the last second of the
-    /// sequence blends into that frame, so the person never jumps.
+    /// `loop_start` (the motion's first frame); the sequence ends where the
+    /// motion comes nearest to that frame again (see [`natural_end`]), and
+    /// its last second blends into it, so the person never jumps.
     pub poses: Vec<JointPositions>,
     pub loop_start: usize,
     pub settings: RenderSettings,
@@ -61,6 +62,8 @@ impl Scene {
         use simcams::motion::timeline::{TPOSE_BLEND_S, TPOSE_HOLD_S};
         let loop_start =
             (((TPOSE_HOLD_S + TPOSE_BLEND_S) * rig.rate_hz).round() as usize).min(poses.len() - 1);
+        let end = natural_end(&poses, loop_start);
+        poses.truncate(end);
         seam_into(&mut poses, loop_start, rig.rate_hz.round() as usize);
         Ok(Scene {
             rig: rig.clone(),
@@ -85,6 +88,38 @@ impl Scene {
         };
         Some(&self.poses[k])
     }
+}
+
+/// Where the sequence ends so that the loop back to `poses[loop_start]` is
+/// nearest to a step the motion itself takes: the frame `e` in the second
+/// half of the motion whose pose and velocity are closest to those at
+/// `loop_start` (the loop then runs `loop_start..e`, and `poses[e]` would
+/// have been the pose after the last). A periodic motion loops at a whole
+/// number of its cycles, so the seam blend has little left to hide.
+fn natural_end(poses: &[JointPositions], loop_start: usize) -> usize {
+    let n = poses.len();
+    if n < loop_start + 4 {
+        return n;
+    }
+    let (a, a1) = (&poses[loop_start], &poses[loop_start + 1]);
+    // A velocity mismatch of 1 mm per pulse costs as much as 8 mm of pose.
+    const VELOCITY_WEIGHT: f64 = 8.0;
+    let cost = |e: usize| -> f64 {
+        let (b, b0) = (&poses[e], &poses[e - 1]);
+        (0..a.0.len())
+            .map(|j| {
+                (b.0[j] - a.0[j]).length()
+                    + VELOCITY_WEIGHT * ((b.0[j] - b0.0[j]) - (a1.0[j] - a.0[j])).length()
+            })
+            .sum()
+    };
+    let first = loop_start + (n - loop_start) / 2;
+    // The last sequence end (`n`) has no pose after it to compare; ties go
+    // to the longer loop.
+    (first..n)
+        .rev()
+        .min_by(|&x, &y| cost(x).total_cmp(&cost(y)))
+        .unwrap_or(n)
 }
 
 /// Blends the last `seam` poses (at most half the loop) into
@@ -276,6 +311,41 @@ mod tests {
             .iter()
             .map(|j| (a.get(*j) - b.get(*j)).length())
             .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_walk_loops_at_whole_cycles() {
+        let cfg = voxcap_core::config::Config::embedded();
+        let scene = Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, 20.0, 1).unwrap();
+        // The unblended sequence, 20 s long as asked.
+        let job = simcams::session::RenderJob {
+            motion: "builtin:walk".into(),
+            frames: 600,
+            background_frames: 10,
+            masks: false,
+            codec: voxcap_core::session::Codec::Raw,
+            settings: RenderSettings::default(),
+            volume: cfg.volume,
+        };
+        let (raw, _) = simcams::session::job_poses(&job, cfg.rig.rate_hz).unwrap();
+        let gap = |e: usize| {
+            Joint::ALL
+                .iter()
+                .map(|j| (raw[e].get(*j) - raw[scene.loop_start].get(*j)).length())
+                .fold(0.0, f64::max)
+        };
+        let end = scene.poses.len();
+        assert!(end < raw.len() && end > raw.len() / 2, "ends at {end}");
+        // The walk circles the room in about 4 s: 20 s is 4.7 laps, so the
+        // person would end a metre from where the loop begins. A loop at a
+        // whole number of laps ends near it (the stride is then off by a
+        // fraction of a cycle: the gait is not a whole number of strides a lap).
+        let (natural, fixed) = (gap(end), gap(raw.len() - 1));
+        assert!(
+            natural < 150.0,
+            "{natural:.0} mm from the loop's first pose"
+        );
+        assert!(fixed > 500.0, "a 20 s loop would jump {fixed:.0} mm");
     }
 
     #[test]
