@@ -6,8 +6,12 @@
 //! Speed comes from doing per frame only what changes: the background, the
 //! per-pixel rays (through the lens distortion) and a table of noise are
 //! computed once per camera; a frame is a copy, the body parts ray-cast in
-//! their own screen rectangles with a depth buffer, and a vectorised noise pass.
+//! their own screen rectangles with a depth buffer (eight pixels at a time
+//! on AVX2, `avx2.rs`, byte for byte the scalar loop's result), and a
+//! vectorised noise pass.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 pub mod background;
 pub mod body;
 
@@ -91,6 +95,21 @@ pub struct Renderer {
     parts: Vec<Part>,
     cam_parts: Vec<CamPart>,
     shadow: background::ShadowMap,
+    /// Raster eight pixels at a time (AVX2; the same bytes as the scalar loop).
+    vectorised: bool,
+}
+
+/// The CPU has AVX2 and `VOXCAP_NO_AVX2` is not set.
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+            std::env::var_os("VOXCAP_NO_AVX2").is_none() && std::is_x86_feature_detected!("avx2")
+        });
+        *AVX2
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 impl Renderer {
@@ -116,7 +135,14 @@ impl Renderer {
             parts: Vec::new(),
             cam_parts: Vec::new(),
             shadow: background::ShadowMap::default(),
+            vectorised: avx2_available(),
         }
+    }
+
+    /// Rasters with the AVX2 loop (when the CPU has it) or the scalar one;
+    /// both give the same frames. For tests and benches.
+    pub fn set_vectorised(&mut self, on: bool) {
+        self.vectorised = on && avx2_available();
     }
 
     /// A renderer of camera `index` of `rig` alone (its own texture and
@@ -176,7 +202,7 @@ impl Renderer {
         let cur = st.frame_stamp;
         st.prepare_parts(&self.parts, &mut self.cam_parts);
         for part in &self.cam_parts {
-            st.raster(part, cur, ambient, out);
+            st.raster(part, cur, ambient, out, self.vectorised);
         }
         // Read noise: one random window of the noise table per row.
         let mut state = mix(&[seed, cam as u64, frame]);
@@ -300,37 +326,51 @@ impl CameraState {
         }
     }
 
-    fn raster(&mut self, part: &CamPart, cur: u32, ambient: f32, out: &mut [u8]) {
+    fn raster(&mut self, part: &CamPart, cur: u32, ambient: f32, out: &mut [u8], vectorised: bool) {
         let [u0, u1, v0, v1] = part.rect;
         let w = self.width;
-        let o = part.o;
-        let light = self.light_cam;
         for v in v0..=v1 {
-            for u in u0..=u1 {
-                let i = v * w + u;
-                let [xn, yn] = self.rays[i];
-                let d = part.d0 * xn + part.d1 * yn + part.d2;
-                let hit = match part.shape {
-                    Shape::Ellipsoid => hit_sphere(o, d),
-                    Shape::Cone { k } => hit_cone(o, d, k),
+            let row = v * w;
+            let mut u = u0;
+            #[cfg(target_arch = "x86_64")]
+            if vectorised {
+                // SAFETY: `vectorised` is set only when the CPU has AVX2.
+                u += unsafe {
+                    avx2::raster_span(self, part, cur, ambient, out, row + u0, u1 + 1 - u0)
                 };
-                let Some((t, n_local)) = hit else { continue };
-                let nearer = self.stamp[i] != cur || t < self.depth[i];
-                if !nearer {
-                    continue;
-                }
-                self.stamp[i] = cur;
-                self.depth[i] = t;
-                let mut n = (part.normal_m * n_local).normalize_or(Vec3::Z);
-                let ray = Vec3::new(xn, yn, 1.0);
-                if n.dot(ray) > 0.0 {
-                    n = -n;
-                }
-                let diffuse = n.dot(light).max(0.0);
-                let shade = part.albedo * (ambient + (1.0 - ambient) * diffuse);
-                out[i] = shade.clamp(0.0, 255.0) as u8;
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = vectorised;
+            for u in u..=u1 {
+                self.raster_pixel(part, row + u, cur, ambient, out);
             }
         }
+    }
+
+    #[inline]
+    fn raster_pixel(&mut self, part: &CamPart, i: usize, cur: u32, ambient: f32, out: &mut [u8]) {
+        let o = part.o;
+        let [xn, yn] = self.rays[i];
+        let d = part.d0 * xn + part.d1 * yn + part.d2;
+        let hit = match part.shape {
+            Shape::Ellipsoid => hit_sphere(o, d),
+            Shape::Cone { k } => hit_cone(o, d, k),
+        };
+        let Some((t, n_local)) = hit else { return };
+        let nearer = self.stamp[i] != cur || t < self.depth[i];
+        if !nearer {
+            return;
+        }
+        self.stamp[i] = cur;
+        self.depth[i] = t;
+        let mut n = (part.normal_m * n_local).normalize_or(Vec3::Z);
+        let ray = Vec3::new(xn, yn, 1.0);
+        if n.dot(ray) > 0.0 {
+            n = -n;
+        }
+        let diffuse = n.dot(self.light_cam).max(0.0);
+        let shade = part.albedo * (ambient + (1.0 - ambient) * diffuse);
+        out[i] = shade.clamp(0.0, 255.0) as u8;
     }
 }
 
@@ -392,6 +432,58 @@ fn hit_cone(o: Vec3, d: Vec3, k: f32) -> Option<(f32, Vec3)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 raster writes the same bytes (frames, masks) as the scalar
+    /// loop, on every camera of both built-in rigs, over motions that put
+    /// parts edge-on, overlapping, near the frame's border and off it.
+    #[test]
+    fn vectorised_raster_is_byte_identical() {
+        if !avx2_available() {
+            eprintln!("no AVX2 on this CPU: only the scalar raster runs");
+            return;
+        }
+        let volume = voxcap_core::config::Volume {
+            min_mm: glam::DVec3::new(-1000.0, -1000.0, 0.0),
+            max_mm: glam::DVec3::new(1000.0, 1000.0, 2200.0),
+            voxel_mm: 5.0,
+        };
+        let mut pixels = 0usize;
+        for rig in [crate::rig::RingRig::paper16(), crate::rig::RingRig::lab8()] {
+            let rig = rig.build(&volume);
+            for motion in ["builtin:walk", "builtin:jacks", "builtin:arms"] {
+                let job = crate::session::RenderJob {
+                    motion: motion.into(),
+                    frames: 40,
+                    background_frames: 0,
+                    masks: true,
+                    codec: voxcap_core::session::Codec::Raw,
+                    settings: RenderSettings::default(),
+                    volume,
+                };
+                let (poses, _) = crate::session::job_poses(&job, rig.rate_hz).unwrap();
+                let mut fast = Renderer::new(&rig, RenderSettings::default());
+                let mut slow = Renderer::new(&rig, RenderSettings::default());
+                slow.set_vectorised(false);
+                for (f, pose) in poses.iter().enumerate().step_by(3) {
+                    fast.set_pose(Some(pose));
+                    slow.set_pose(Some(pose));
+                    for c in 0..rig.cameras.len() {
+                        let n = (rig.cameras[c].width() * rig.cameras[c].height()) as usize;
+                        let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
+                        let (mut ma, mut mb) = (vec![0u8; n], vec![0u8; n]);
+                        fast.render(c, f as u64, &mut a, Some(&mut ma));
+                        slow.render(c, f as u64, &mut b, Some(&mut mb));
+                        let first = a.iter().zip(&b).position(|(x, y)| x != y);
+                        assert_eq!(first, None, "{motion} frame {f} camera {c}: pixel differs");
+                        assert!(ma == mb, "{motion} frame {f} camera {c}: mask differs");
+                        pixels += ma.iter().filter(|m| **m != 0).count();
+                    }
+                }
+            }
+        }
+        // The person covers a good part of the frames compared.
+        assert!(pixels > 1_000_000, "{pixels} person pixels compared");
+    }
 
     #[test]
     fn sphere_and_cone_hits() {
