@@ -18,7 +18,8 @@ struct Lanes {
 
 /// Rasters pixels `i0..i0 + n` of one row (`n` counted from the rect's
 /// left edge) in groups of eight; returns how many it did (a multiple of
-/// eight), the rest is the scalar loop's.
+/// eight), the rest is the scalar loop's. `noise[j]`, when given, is added
+/// (saturating) to what pixel `i0 + j` gets.
 ///
 /// # Safety
 /// The CPU must have AVX2.
@@ -31,8 +32,13 @@ pub(super) unsafe fn raster_span(
     out: &mut [u8],
     i0: usize,
     n: usize,
+    noise: Option<&[i8]>,
 ) -> usize {
     let done = n / 8 * 8;
+    assert!(
+        noise.is_none_or(|t| t.len() >= done),
+        "a noise value per pixel"
+    );
     let end = i0 + done;
     assert!(
         end <= st.rays.len() && end <= st.stamp.len() && end <= st.depth.len() && end <= out.len(),
@@ -150,7 +156,8 @@ pub(super) unsafe fn raster_span(
             let mut m = mask as u32;
             while m != 0 {
                 let lane = m.trailing_zeros() as usize;
-                out[i + lane] = g[lane] as u8;
+                let n = noise.map_or(0, |t| t[i - i0 + lane]);
+                out[i + lane] = (g[lane] as u8).saturating_add_signed(n);
                 m &= m - 1;
             }
         }

@@ -64,6 +64,8 @@ struct CameraState {
     depth: Vec<f32>,
     stamp: Vec<u32>,
     frame_stamp: u32,
+    /// This frame's noise-table offset for each row.
+    noise_rows: Vec<usize>,
     camera: Camera,
     rot: Mat3,
     trans: Vec3,
@@ -89,14 +91,46 @@ struct CamPart {
 pub struct Renderer {
     settings: RenderSettings,
     cams: Vec<CameraState>,
-    /// The read-noise table (each pixel adds one entry, saturating).
-    noise: Vec<i8>,
+    /// The read-noise table (each pixel adds one entry, saturating), shared
+    /// by every renderer of the same seed and noise level.
+    noise: std::sync::Arc<[i8]>,
     shape: BodyShape,
     parts: Vec<Part>,
     cam_parts: Vec<CamPart>,
     shadow: background::ShadowMap,
     /// Raster eight pixels at a time (AVX2; the same bytes as the scalar loop).
     vectorised: bool,
+    /// Add the noise in the background pass and as body pixels are shaded
+    /// (off: a pass of its own at the end, as with a shadow; the same bytes).
+    fuse_noise: bool,
+}
+
+/// The read-noise table of `settings`: one per seed and noise level in the
+/// process (a live room's sixteen virtual cameras share one 1 MiB table, so
+/// it stays in cache), made on first use.
+fn noise_table(settings: &RenderSettings) -> std::sync::Arc<[i8]> {
+    use std::sync::{Arc, Mutex, Weak};
+    type Key = (u64, u32);
+    static TABLES: Mutex<Vec<(Key, Weak<[i8]>)>> = Mutex::new(Vec::new());
+    let key = (settings.seed, settings.noise_sigma.to_bits());
+    let mut tables = TABLES.lock().unwrap_or_else(|e| e.into_inner());
+    tables.retain(|(_, t)| t.strong_count() > 0);
+    if let Some(t) = tables
+        .iter()
+        .find(|(k, _)| *k == key)
+        .and_then(|(_, t)| t.upgrade())
+    {
+        return t;
+    }
+    let mut rng = Rng::new(mix(&[settings.seed, 0x004E_015E]));
+    let table: Arc<[i8]> = (0..NOISE_LEN + 4096)
+        .map(|_| {
+            let v = rng.normal() as f32 * settings.noise_sigma + (rng.next_f64() as f32 - 0.5);
+            v.round().clamp(-127.0, 127.0) as i8
+        })
+        .collect();
+    tables.push((key, Arc::downgrade(&table)));
+    table
 }
 
 /// The CPU has AVX2 and `VOXCAP_NO_AVX2` is not set.
@@ -114,13 +148,7 @@ fn avx2_available() -> bool {
 
 impl Renderer {
     pub fn new(rig: &Rig, settings: RenderSettings) -> Self {
-        let mut rng = Rng::new(mix(&[settings.seed, 0x004E_015E]));
-        let noise: Vec<i8> = (0..NOISE_LEN + 4096)
-            .map(|_| {
-                let v = rng.normal() as f32 * settings.noise_sigma + (rng.next_f64() as f32 - 0.5);
-                v.round().clamp(-127.0, 127.0) as i8
-            })
-            .collect();
+        let noise = noise_table(&settings);
         let cams = rig
             .cameras
             .iter()
@@ -136,6 +164,7 @@ impl Renderer {
             cam_parts: Vec::new(),
             shadow: background::ShadowMap::default(),
             vectorised: avx2_available(),
+            fuse_noise: true,
         }
     }
 
@@ -190,8 +219,29 @@ impl Renderer {
         let st = &mut self.cams[cam];
         let (w, h) = (st.width, st.height);
         assert_eq!(out.len(), w * h, "output buffer size");
-        out.copy_from_slice(&st.background);
-        if !self.shadow.is_empty() {
+        // Read noise: one random window of the noise table per row.
+        let mut state = mix(&[seed, cam as u64, frame]);
+        st.noise_rows.clear();
+        st.noise_rows.extend(
+            (0..h).map(|_| (voxcap_core::rng::splitmix64(&mut state) as usize) & (NOISE_LEN - 1)),
+        );
+        let table = &self.noise[..];
+        // Without a shadow, the room and its noise are one pass and each
+        // body pixel adds its noise as it is shaded (the same bytes as
+        // adding the noise last, in a third of the memory traffic).
+        let fused = self.fuse_noise && self.shadow.is_empty();
+        if fused {
+            for ((line, bg), &off) in out
+                .chunks_exact_mut(w)
+                .zip(st.background.chunks_exact(w))
+                .zip(&st.noise_rows)
+            {
+                for ((p, b), d) in line.iter_mut().zip(bg).zip(&table[off..off + w]) {
+                    *p = b.saturating_add_signed(*d);
+                }
+            }
+        } else {
+            out.copy_from_slice(&st.background);
             self.shadow.darken(&st.camera, &st.floor_xy, w, out);
         }
         st.frame_stamp = st.frame_stamp.wrapping_add(1);
@@ -201,17 +251,15 @@ impl Renderer {
         }
         let cur = st.frame_stamp;
         st.prepare_parts(&self.parts, &mut self.cam_parts);
+        let body_noise = fused.then_some(table);
         for part in &self.cam_parts {
-            st.raster(part, cur, ambient, out, self.vectorised);
+            st.raster(part, cur, ambient, out, self.vectorised, body_noise);
         }
-        // Read noise: one random window of the noise table per row.
-        let mut state = mix(&[seed, cam as u64, frame]);
-        for (row, line) in out.chunks_exact_mut(w).enumerate() {
-            let _ = row;
-            let off = (voxcap_core::rng::splitmix64(&mut state) as usize) & (NOISE_LEN - 1);
-            let n = &self.noise[off..off + w];
-            for (p, d) in line.iter_mut().zip(n) {
-                *p = p.saturating_add_signed(*d);
+        if !fused {
+            for (line, &off) in out.chunks_exact_mut(w).zip(&st.noise_rows) {
+                for (p, d) in line.iter_mut().zip(&table[off..off + w]) {
+                    *p = p.saturating_add_signed(*d);
+                }
             }
         }
         if let Some(m) = mask {
@@ -251,6 +299,7 @@ impl CameraState {
             depth: vec![f32::INFINITY; w * h],
             stamp: vec![0; w * h],
             frame_stamp: 0,
+            noise_rows: Vec::with_capacity(h),
             camera: cam.clone(),
             rot,
             trans,
@@ -326,29 +375,60 @@ impl CameraState {
         }
     }
 
-    fn raster(&mut self, part: &CamPart, cur: u32, ambient: f32, out: &mut [u8], vectorised: bool) {
+    /// Rasters one part. With `noise` (the noise table), each pixel written
+    /// also gets its row's noise added.
+    fn raster(
+        &mut self,
+        part: &CamPart,
+        cur: u32,
+        ambient: f32,
+        out: &mut [u8],
+        vectorised: bool,
+        noise: Option<&[i8]>,
+    ) {
         let [u0, u1, v0, v1] = part.rect;
         let w = self.width;
         for v in v0..=v1 {
             let row = v * w;
+            let row_noise = noise.map(|t| &t[self.noise_rows[v]..][..w]);
             let mut u = u0;
             #[cfg(target_arch = "x86_64")]
             if vectorised {
+                let span_noise = row_noise.map(|n| &n[u0..]);
                 // SAFETY: `vectorised` is set only when the CPU has AVX2.
                 u += unsafe {
-                    avx2::raster_span(self, part, cur, ambient, out, row + u0, u1 + 1 - u0)
+                    avx2::raster_span(
+                        self,
+                        part,
+                        cur,
+                        ambient,
+                        out,
+                        row + u0,
+                        u1 + 1 - u0,
+                        span_noise,
+                    )
                 };
             }
             #[cfg(not(target_arch = "x86_64"))]
             let _ = vectorised;
             for u in u..=u1 {
-                self.raster_pixel(part, row + u, cur, ambient, out);
+                let n = row_noise.map_or(0, |n| n[u]);
+                self.raster_pixel(part, row + u, cur, ambient, out, n);
             }
         }
     }
 
+    /// One pixel of [`Self::raster`]; `noise` is added to what it writes.
     #[inline]
-    fn raster_pixel(&mut self, part: &CamPart, i: usize, cur: u32, ambient: f32, out: &mut [u8]) {
+    fn raster_pixel(
+        &mut self,
+        part: &CamPart,
+        i: usize,
+        cur: u32,
+        ambient: f32,
+        out: &mut [u8],
+        noise: i8,
+    ) {
         let o = part.o;
         let [xn, yn] = self.rays[i];
         let d = part.d0 * xn + part.d1 * yn + part.d2;
@@ -370,7 +450,7 @@ impl CameraState {
         }
         let diffuse = n.dot(self.light_cam).max(0.0);
         let shade = part.albedo * (ambient + (1.0 - ambient) * diffuse);
-        out[i] = shade.clamp(0.0, 255.0) as u8;
+        out[i] = (shade.clamp(0.0, 255.0) as u8).saturating_add_signed(noise);
     }
 }
 
@@ -433,14 +513,14 @@ fn hit_cone(o: Vec3, d: Vec3, k: f32) -> Option<(f32, Vec3)> {
 mod tests {
     use super::*;
 
-    /// The AVX2 raster writes the same bytes (frames, masks) as the scalar
-    /// loop, on every camera of both built-in rigs, over motions that put
-    /// parts edge-on, overlapping, near the frame's border and off it.
+    /// The AVX2 raster with the noise fused into it writes the same bytes
+    /// (frames, masks) as the scalar loop with the noise added last, on
+    /// every camera of both built-in rigs, over motions that put parts
+    /// edge-on, overlapping, near the frame's border and off it.
     #[test]
     fn vectorised_raster_is_byte_identical() {
         if !avx2_available() {
-            eprintln!("no AVX2 on this CPU: only the scalar raster runs");
-            return;
+            eprintln!("no AVX2 on this CPU: only the noise fusion is compared");
         }
         let volume = voxcap_core::config::Volume {
             min_mm: glam::DVec3::new(-1000.0, -1000.0, 0.0),
@@ -464,6 +544,8 @@ mod tests {
                 let mut fast = Renderer::new(&rig, RenderSettings::default());
                 let mut slow = Renderer::new(&rig, RenderSettings::default());
                 slow.set_vectorised(false);
+                // The reference adds the noise last, in a pass of its own.
+                slow.fuse_noise = false;
                 for (f, pose) in poses.iter().enumerate().step_by(3) {
                     fast.set_pose(Some(pose));
                     slow.set_pose(Some(pose));
