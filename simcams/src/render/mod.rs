@@ -7,8 +7,9 @@
 //! per-pixel rays (through the lens distortion) and a table of noise are
 //! computed once per camera; a frame is a copy, the body parts ray-cast in
 //! their own screen rectangles with a depth buffer (eight pixels at a time
-//! on AVX2, `avx2.rs`, byte for byte the scalar loop's result), and a
-//! vectorised noise pass.
+//! on AVX2, `avx2.rs`, byte for byte the scalar loop's result), and the read
+//! noise added in the copy and as body pixels are shaded. All the renderers
+//! of a process with the same seed share one noise table.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
@@ -227,8 +228,8 @@ impl Renderer {
         );
         let table = &self.noise[..];
         // Without a shadow, the room and its noise are one pass and each
-        // body pixel adds its noise as it is shaded (the same bytes as
-        // adding the noise last, in a third of the memory traffic).
+        // body pixel adds its noise as it is shaded: the same bytes as
+        // adding the noise last, with one pass over the frame fewer.
         let fused = self.fuse_noise && self.shadow.is_empty();
         if fused {
             for ((line, bg), &off) in out
@@ -517,16 +518,39 @@ mod tests {
     /// (frames, masks) as the scalar loop with the noise added last, on
     /// every camera of both built-in rigs, over motions that put parts
     /// edge-on, overlapping, near the frame's border and off it.
+    fn volume() -> voxcap_core::config::Volume {
+        voxcap_core::config::Volume {
+            min_mm: glam::DVec3::new(-1000.0, -1000.0, 0.0),
+            max_mm: glam::DVec3::new(1000.0, 1000.0, 2200.0),
+            voxel_mm: 5.0,
+        }
+    }
+
+    #[test]
+    fn renderers_of_one_seed_share_the_noise_table() {
+        let rig = crate::rig::RingRig::lab8().build(&volume());
+        let a = Renderer::for_camera(&rig, 0, RenderSettings::default());
+        let b = Renderer::for_camera(&rig, 1, RenderSettings::default());
+        let other = RenderSettings {
+            seed: 2,
+            ..Default::default()
+        };
+        let c = Renderer::for_camera(&rig, 1, other);
+        assert!(std::sync::Arc::ptr_eq(&a.noise, &b.noise));
+        assert!(!std::sync::Arc::ptr_eq(&a.noise, &c.noise));
+        assert_ne!(
+            a.noise[..4096],
+            c.noise[..4096],
+            "another seed, other noise"
+        );
+    }
+
     #[test]
     fn vectorised_raster_is_byte_identical() {
         if !avx2_available() {
             eprintln!("no AVX2 on this CPU: only the noise fusion is compared");
         }
-        let volume = voxcap_core::config::Volume {
-            min_mm: glam::DVec3::new(-1000.0, -1000.0, 0.0),
-            max_mm: glam::DVec3::new(1000.0, 1000.0, 2200.0),
-            voxel_mm: 5.0,
-        };
+        let volume = volume();
         let mut pixels = 0usize;
         for rig in [crate::rig::RingRig::paper16(), crate::rig::RingRig::lab8()] {
             let rig = rig.build(&volume);
