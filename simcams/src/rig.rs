@@ -178,10 +178,11 @@ impl RingRig {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn volume() -> Volume {
+    /// The embedded room's capture volume (also the render tests').
+    pub(crate) fn volume() -> Volume {
         Volume {
             min_mm: DVec3::new(-1000.0, -1000.0, 0.0),
             max_mm: DVec3::new(1000.0, 1000.0, 2200.0),

@@ -118,8 +118,9 @@ fn natural_end(poses: &[JointPositions], loop_start: usize) -> usize {
     // to the longer loop.
     (first..n)
         .rev()
-        .min_by(|&x, &y| cost(x).total_cmp(&cost(y)))
-        .unwrap_or(n)
+        .map(|e| (e, cost(e)))
+        .min_by(|x, y| x.1.total_cmp(&y.1))
+        .map_or(n, |(e, _)| e)
 }
 
 /// Blends the last `seam` poses (at most half the loop) into

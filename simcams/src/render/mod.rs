@@ -514,17 +514,7 @@ fn hit_cone(o: Vec3, d: Vec3, k: f32) -> Option<(f32, Vec3)> {
 mod tests {
     use super::*;
 
-    /// The AVX2 raster with the noise fused into it writes the same bytes
-    /// (frames, masks) as the scalar loop with the noise added last, on
-    /// every camera of both built-in rigs, over motions that put parts
-    /// edge-on, overlapping, near the frame's border and off it.
-    fn volume() -> voxcap_core::config::Volume {
-        voxcap_core::config::Volume {
-            min_mm: glam::DVec3::new(-1000.0, -1000.0, 0.0),
-            max_mm: glam::DVec3::new(1000.0, 1000.0, 2200.0),
-            voxel_mm: 5.0,
-        }
-    }
+    use crate::rig::tests::volume;
 
     #[test]
     fn renderers_of_one_seed_share_the_noise_table() {
@@ -545,6 +535,10 @@ mod tests {
         );
     }
 
+    /// The AVX2 raster with the noise fused into it writes the same bytes
+    /// (frames, masks) as the scalar loop with the noise added last, on
+    /// every camera of both built-in rigs, over motions that put parts
+    /// edge-on, overlapping, near the frame's border and off it.
     #[test]
     fn vectorised_raster_is_byte_identical() {
         if !avx2_available() {
