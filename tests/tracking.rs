@@ -265,6 +265,57 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
     panic!("the session ended before the displacement");
 }
 
+/// The hull holds the body, so every true bone's axis lies inside its
+/// occupied voxels, while a bone held out into the empty room does not:
+/// the evidence [`TrackParams::axis_outside_weight`] penalises.
+///
+/// [`TrackParams::axis_outside_weight`]: voxcap::track::TrackParams::axis_outside_weight
+#[test]
+fn true_bone_axes_lie_inside_the_hull() {
+    use voxcap::body::Cylinder;
+    use voxcap::track::axis_outside;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    // Past the opening T-pose: the arms are down.
+    let (_, mut walk) = CarvedWalk::render(dir.path(), 40);
+    let truth = walk.reader.read_truth().unwrap();
+    let i = walk.first() + 38;
+    let pulse = walk.reader.frameset(i).pulse;
+    let joints = truth.iter().find(|t| t.pulse == pulse).unwrap().joints;
+    let hull = walk.carve(i);
+    let mut worst = 0.0f64;
+    for c in Cylinder::ALL {
+        let (a, b) = (joints.get(c.parent()), joints.get(c.child()));
+        let out = axis_outside(hull, 1.0, a, (b - a).normalize(), (b - a).length());
+        worst = worst.max(out);
+    }
+    assert!(
+        worst <= 0.1,
+        "a true bone axis is {worst:.2} outside the hull"
+    );
+    // The right arm held straight out sideways, the left straight forward,
+    // a neck straight up from the head (all into the empty room).
+    let spine = (joints.get(Joint::Breast) - joints.get(Joint::Root)).normalize();
+    let side = (joints.get(Joint::RShoulder) - joints.get(Joint::LShoulder)).normalize();
+    let fwd = side.cross(spine);
+    for (start, d, len) in [
+        (joints.get(Joint::RShoulder), side, 500.0),
+        (joints.get(Joint::LShoulder), -fwd, 500.0),
+        (joints.get(Joint::Head), spine, 400.0),
+    ] {
+        let out = axis_outside(hull, 1.0, start, d, len);
+        assert!(
+            out >= 0.5,
+            "a bone into the empty room is only {out:.2} outside"
+        );
+        assert_eq!(
+            axis_outside(hull, 0.0, start, d, len),
+            0.0,
+            "weight 0 is off"
+        );
+    }
+}
+
 /// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512)
 /// keeps the points, weights and indices the closure form keeps, in the same
 /// order, on a real carved hull: capsules of every tilt, with and without
@@ -272,7 +323,7 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
 #[test]
 fn the_capsule_gather_equals_the_closure_gather() {
     use glam::Vec3;
-    use voxcap::track::fitness::{Capsule, LocalPoints};
+    use voxcap::track::fitness::{Capsule, LocalPoints, Section};
     let dir = tempfile::tempdir().unwrap();
     let (_, mut walk) = CarvedWalk::render(dir.path(), 2);
     let hull = walk.carve(walk.first()).clone();
@@ -293,9 +344,17 @@ fn the_capsule_gather_equals_the_closure_gather() {
         let b = a + dir * rng.range(0.0, 500.0) as f32;
         let lim = rng.range(20.0, 160.0) as f32;
         let seg = b - a;
+        // An elliptic torso, tilted, on every other capsule.
         let torso = (k % 2 == 0).then(|| {
-            let s = a + Vec3::new(0.0, 0.0, -200.0);
-            (s, Vec3::Z, 130f32 * 130.0)
+            let axis = Vec3::new(0.1, -0.2, 1.0).normalize();
+            let across = axis.cross(Vec3::X).normalize();
+            let depth = axis.cross(across);
+            Section {
+                start: a - axis * 200.0,
+                axis,
+                across: across / 160.0,
+                depth: depth / 105.0,
+            }
         });
         let cap = Capsule {
             a,
@@ -330,10 +389,10 @@ fn the_capsule_gather_equals_the_closure_gather() {
                 let q = p - cap.a;
                 let t = (q.dot(cap.seg) * cap.inv_len2).clamp(0.0, 1.0);
                 let far = (q - cap.seg * t).length_squared() > cap.lim2;
-                let in_torso = cap.torso.is_some_and(|(s, d, r2)| {
-                    let w = p - s;
-                    let tt = w.dot(d);
-                    (tt > 0.0) & ((w - d * tt).length_squared() < r2)
+                let in_torso = cap.torso.is_some_and(|t| {
+                    let w = p - t.start;
+                    let (u, v) = (w.dot(t.across), w.dot(t.depth));
+                    (w.dot(t.axis) > 0.0) & (u * u + v * v < 1.0)
                 });
                 far | in_torso
             },

@@ -14,9 +14,31 @@ use glam::Vec3;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
+/// The torso's cross-section a limb's gather leaves out: an elliptic
+/// cylinder from `start` along the unit `axis`, open towards the top. A point
+/// `p` is inside when `(p − start)·axis > 0` and
+/// `((p − start)·across)² + ((p − start)·depth)² < 1`: `across` and `depth`
+/// are perpendicular to the axis, each scaled by 1 / its semi-axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Section {
+    pub start: Vec3,
+    pub axis: Vec3,
+    pub across: Vec3,
+    pub depth: Vec3,
+}
+
+impl Section {
+    #[inline(always)]
+    pub fn contains(&self, p: Vec3) -> bool {
+        let w = p - self.start;
+        let (u, v) = (w.dot(self.across), w.dot(self.depth));
+        (w.dot(self.axis) > 0.0) & (u * u + v * v < 1.0)
+    }
+}
+
 /// The region a limb's gather keeps: the points within `lim` (squared:
 /// `lim2`) of the segment from `a` along `seg`, outside the optional torso
-/// cylinder (start, unit axis, radius squared; open towards the top).
+/// section.
 #[derive(Clone, Copy, Debug)]
 pub struct Capsule {
     pub a: Vec3,
@@ -24,7 +46,7 @@ pub struct Capsule {
     /// 1 / |seg|².
     pub inv_len2: f32,
     pub lim2: f32,
-    pub torso: Option<(Vec3, Vec3, f32)>,
+    pub torso: Option<Section>,
 }
 
 impl Capsule {
@@ -34,12 +56,7 @@ impl Capsule {
         let q = p - self.a;
         let t = (q.dot(self.seg) * self.inv_len2).clamp(0.0, 1.0);
         let far = (q - self.seg * t).length_squared() > self.lim2;
-        let in_torso = self.torso.is_some_and(|(s, d, r2)| {
-            let w = p - s;
-            let tt = w.dot(d);
-            (tt > 0.0) & ((w - d * tt).length_squared() < r2)
-        });
-        far | in_torso
+        far | self.torso.is_some_and(|t| t.contains(p))
     }
 }
 
@@ -817,6 +834,36 @@ mod tests {
         let v: Vec<Vec3> = (0..n).map(|_| rand_vec(&mut rng, -300.0, 300.0)).collect();
         let l = pts(&v);
         (v, l)
+    }
+
+    /// The section is the ellipse (semi-axes 160 across, 100 deep) swept
+    /// up the axis from its start: tilted here, so every component counts.
+    #[test]
+    fn the_torso_section_is_an_elliptic_cylinder_open_above() {
+        let axis = Vec3::new(0.2, 0.1, 1.0).normalize();
+        let across = axis.cross(Vec3::X).normalize();
+        let depth = axis.cross(across);
+        let start = Vec3::new(10.0, -20.0, 900.0);
+        let t = Section {
+            start,
+            axis,
+            across: across / 160.0,
+            depth: depth / 100.0,
+        };
+        let at = |h: f32, u: f32, v: f32| start + axis * h + across * u + depth * v;
+        for h in [1.0, 200.0, 2000.0] {
+            assert!(t.contains(at(h, 150.0, 0.0)), "inside across at {h}");
+            assert!(!t.contains(at(h, 170.0, 0.0)), "outside across at {h}");
+            assert!(t.contains(at(h, 0.0, -95.0)), "inside deep at {h}");
+            assert!(!t.contains(at(h, 0.0, -105.0)), "outside deep at {h}");
+            // (120/160)² + (70/100)² = 1.05: just outside, off both axes.
+            assert!(
+                !t.contains(at(h, 120.0, 70.0)),
+                "outside the diagonal at {h}"
+            );
+            assert!(t.contains(at(h, 110.0, 65.0)), "inside the diagonal at {h}");
+        }
+        assert!(!t.contains(at(-1.0, 0.0, 0.0)), "below the start");
     }
 
     #[test]

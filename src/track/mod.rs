@@ -24,7 +24,7 @@ use crate::body::{
     BodyProfile, Cylinder, State, cylinder_from_skeleton, direction, skeleton_from_cylinder,
 };
 use crate::carve::Hull;
-use fitness::{ChunkBounds, LocalPoints};
+use fitness::{ChunkBounds, LocalPoints, Section};
 use glam::{DQuat, DVec3};
 use predict::{PredictorKind, Series, SeriesKind};
 use rayon::prelude::*;
@@ -51,8 +51,12 @@ pub struct TrackParams {
     pub min_step_deg: f64,
     /// First step of the root search, mm.
     pub root_step_mm: f64,
-    /// Arm and leg searches ignore voxels inside the torso cylinder.
+    /// Arm and leg searches ignore voxels inside the torso's section: an
+    /// ellipse `torso_width` × the torso radius across (along the girdle)
+    /// and `torso_depth` × it front to back.
     pub exclude_torso: bool,
+    pub torso_width: f64,
+    pub torso_depth: f64,
     /// Weight of surface voxels deep inside a cylinder (within `core_fraction`
     /// of its radius from the axis): beyond eq 8, they show the cylinder
     /// overlapping another part. 0 gives the paper's pure count.
@@ -74,6 +78,10 @@ pub struct TrackParams {
     /// A two-bone chain (arm, leg) one of whose searches scored under this
     /// fraction of its recent median is re-acquired as a whole.
     pub chain_recover_fraction: f64,
+    /// So is one whose search scored under this fraction of its best of the
+    /// three framesets before: a sudden loss, which the median (over 30
+    /// framesets) would take 15 framesets to see.
+    pub chain_drop_fraction: f64,
     /// An arm re-acquired after a collapse is also sought from its shoulder
     /// turned about the breast by each of these angles (up, down, forward,
     /// back), degrees: the shoulder is where the torso fit put it, and that
@@ -82,6 +90,10 @@ pub struct TrackParams {
     /// A chain from a moved shoulder is taken only when it scores this many
     /// times the best chain from the shoulder where it was.
     pub shifted_start_margin: f64,
+    /// A limb's axis lies inside the visual hull (the hull holds the body):
+    /// a candidate loses this fraction of its fit per unit of the fraction
+    /// of its axis that falls outside the hull's occupied voxels.
+    pub axis_outside_weight: f64,
     /// Largest elbow flexion, degrees (the forearm folding onto the upper arm).
     pub max_elbow_flex_deg: f64,
     /// A fit is tried again from the middle of the hull (see
@@ -96,6 +108,11 @@ pub struct TrackParams {
     pub max_root_step_mm: f64,
     /// Largest turn of a bone a prediction may propose per frameset, degrees.
     pub max_turn_deg: f64,
+    /// The body's lowest joint rises at most this far above the hull's
+    /// lowest voxel, mm (the hull is the body: when the feet leave the floor,
+    /// the hull does too). Standing, the lowest joint (a toe) sits 20–90 mm
+    /// above the sole.
+    pub max_float_mm: f64,
     /// The root stays inside this box (the capture volume), mm.
     pub bounds_mm: Option<(DVec3, DVec3)>,
 }
@@ -110,6 +127,8 @@ impl Default for TrackParams {
             min_step_deg: 0.6,
             root_step_mm: 16.0,
             exclude_torso: true,
+            torso_width: 1.0,
+            torso_depth: 1.0,
             core_penalty: 2.0,
             core_fraction: 0.6,
             fitness: Fitness::Shell,
@@ -119,14 +138,17 @@ impl Default for TrackParams {
             recover_fraction: 0.55,
             recover_directions: 400,
             chain_recover_fraction: 0.35,
+            chain_drop_fraction: 0.4,
             max_torso_twist_deg: 50.0,
             shoulder_shift_deg: vec![12.0, 24.0],
             shifted_start_margin: 1.3,
             max_elbow_flex_deg: 135.0,
+            axis_outside_weight: 1.0,
             relocate_fraction: 0.7,
             relocate_mm: 150.0,
             max_root_step_mm: 120.0,
             max_turn_deg: 40.0,
+            max_float_mm: 130.0,
             bounds_mm: None,
         }
     }
@@ -178,6 +200,8 @@ pub struct Tracker {
     /// Fits tried again from the hull's middle, and taken.
     pub relocations: u64,
     centre_scratch: (Vec<f32>, Vec<f32>),
+    /// The current hull's lowest surface voxel, mm.
+    hull_bottom_z: Option<f64>,
 }
 
 /// The buffers a search works in.
@@ -270,6 +294,7 @@ impl Tracker {
             last_good: state,
             relocations: 0,
             centre_scratch: Default::default(),
+            hull_bottom_z: None,
         };
         t.girdle_cos = girdle_cos;
         t.push_state();
@@ -380,6 +405,25 @@ impl Tracker {
         p
     }
 
+    /// The torso's elliptic section the arm and leg searches leave out,
+    /// from `root` along `spine`, its width along `lateral` (a girdle's left
+    /// half) made perpendicular to the spine; `None` when the exclusion is off.
+    fn torso_section(&self, root: DVec3, spine: DVec3, lateral: DVec3) -> Option<Section> {
+        if !self.params.exclude_torso {
+            return None;
+        }
+        let r = self.profile.radius(Cylinder::Torso);
+        let across = (lateral - spine * lateral.dot(spine)).normalize_or(basis(spine).0);
+        let depth = spine.cross(across);
+        let (a, b) = (r * self.params.torso_width, r * self.params.torso_depth);
+        Some(Section {
+            start: root.as_vec3(),
+            axis: spine.as_vec3(),
+            across: (across / a).as_vec3(),
+            depth: (depth / b).as_vec3(),
+        })
+    }
+
     fn radius(&self, c: Cylinder) -> f64 {
         self.profile.radius(c) + self.params.tolerance_mm
     }
@@ -393,7 +437,7 @@ impl Tracker {
         b: DVec3,
         radius: f64,
         reach: f64,
-        torso: Option<(DVec3, DVec3, f64)>,
+        torso: Option<Section>,
     ) {
         let mut probe = std::mem::take(&mut self.sc.probe);
         gather_segment_weighted(
@@ -428,7 +472,7 @@ fn gather_segment(
     b: DVec3,
     radius: f64,
     reach: f64,
-    torso: Option<(DVec3, DVec3, f64)>,
+    torso: Option<Section>,
     stride: usize,
 ) {
     gather_segment_weighted(probe, hull, a, b, radius, reach, torso, stride, &[], 1.0)
@@ -443,7 +487,7 @@ fn gather_segment_weighted(
     b: DVec3,
     radius: f64,
     reach: f64,
-    torso: Option<(DVec3, DVec3, f64)>,
+    torso: Option<Section>,
     stride: usize,
     claims: &[u8],
     claimed_weight: f32,
@@ -461,7 +505,7 @@ fn gather_segment_weighted(
             seg: seg.as_vec3(),
             inv_len2,
             lim2,
-            torso: torso.map(|(s, d, r)| (s.as_vec3(), d.as_vec3(), (r * r) as f32)),
+            torso,
         };
         // Only the blocks near the capsule: far fewer than its bounding
         // ball's for a tilted limb.
@@ -476,6 +520,23 @@ fn gather_segment_weighted(
             cap,
         );
     }
+}
+
+/// The fraction of the axis from `a` along `d` (`len` long) outside the
+/// hull's occupied voxels (sampled about every 25 mm), times `weight`: the
+/// penalty of [`TrackParams::axis_outside_weight`].
+pub fn axis_outside(hull: &Hull, weight: f64, a: DVec3, d: DVec3, len: f64) -> f64 {
+    let Some(grid) = hull.grid.as_ref().filter(|_| weight > 0.0) else {
+        return 0.0;
+    };
+    let n = ((len / 25.0).ceil() as usize).clamp(3, 16);
+    let out = (0..n)
+        .filter(|k| {
+            let p = a + d * (len * (*k as f64 + 0.5) / n as f64);
+            !grid.voxel_of(p).is_some_and(|v| hull.is_occupied(v))
+        })
+        .count();
+    weight * out as f64 / n as f64
 }
 
 /// The distance from a cylinder's axis (radius `r`, with the tolerance)
@@ -771,6 +832,13 @@ impl Tracker {
             .iter()
             .map(|j| predicted.get(*j).z)
             .fold(f64::MAX, f64::min);
+        let lowest_joint = Joint::ALL
+            .iter()
+            .map(|j| predicted.get(*j).z)
+            .fold(f64::MAX, f64::min);
+        let float_limit = self
+            .hull_bottom_z
+            .map_or(f64::INFINITY, |z| z + self.params.max_float_mm);
         let floor_z = self.params.bounds_mm.map(|b| b.0.z).unwrap_or(f64::MIN);
         let part = |t: &Self, c: Cylinder, delta: DVec3| {
             let d = pred.dir(c.child());
@@ -793,6 +861,11 @@ impl Tracker {
             let below = floor_z - (lowest + delta.z);
             if below > 0.0 {
                 sc -= 10.0 * below;
+            }
+            // Nor float above the hull.
+            let above = lowest_joint + delta.z - float_limit;
+            if above > 0.0 {
+                sc -= 10.0 * above;
             }
             sc
         };
@@ -885,10 +958,7 @@ impl Tracker {
             }
             p
         };
-        let torso_excl = self
-            .params
-            .exclude_torso
-            .then(|| (root, spine, self.profile.radius(Cylinder::Torso)));
+        let torso_excl = self.torso_section(root, spine, pred.dir(Joint::LHip));
 
         // --- Hips: a rigid pair turning about the spine, to the pelvis's
         // widest axis, or fitted by the thighs when the pelvis is round.
@@ -938,6 +1008,7 @@ impl Tracker {
             s.set_dir(Joint::LHip, q * pred.dir(Joint::LHip));
             s.set_dir(Joint::RHip, q * pred.dir(Joint::RHip));
         }
+        let torso_excl = self.torso_section(root, spine, s.dir(Joint::LHip));
         let mut pos = s.positions(&lengths);
         // Forward of the pelvis, for the knee limit.
         let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip))
@@ -1151,6 +1222,7 @@ impl Tracker {
             s.set_dir(Joint::LShoulder, q * s.dir(Joint::LShoulder));
             s.set_dir(Joint::RShoulder, q * s.dir(Joint::RShoulder));
         }
+        let torso_excl = self.torso_section(root, spine, s.dir(Joint::LShoulder));
         pos = s.positions(&lengths);
         for (sh, el, ha, cu, cf) in [
             (
@@ -1243,6 +1315,7 @@ impl Tracker {
     /// placed by the slow parts (torso, neck, head, thighs), then a refining
     /// pass from that result with every part.
     pub fn track(&mut self, hull: &Hull) -> TrackOutput {
+        self.hull_bottom_z = hull.surface_mm.iter().map(|p| p.z as f64).reduce(f64::min);
         let lengths = self.profile.lengths;
         let pred = self.predict();
         let predicted = pred.positions(&lengths);
@@ -1383,11 +1456,11 @@ impl Tracker {
     ) -> (f64, f64) {
         let len = self.profile.length(cyl.child());
         let r = self.radius(cyl);
-        let excl = Some((
+        let excl = self.torso_section(
             state.root,
             state.dir(Joint::Breast),
-            self.profile.radius(Cylinder::Torso),
-        ));
+            state.dir(Joint::LShoulder),
+        );
         self.gather(hull, start, start + dir * len, r, 10.0, excl);
         let a = self.score(start, dir, len, r).0;
         self.gather(hull, start, start + dir * len, r, 10.0, None);
@@ -1462,7 +1535,7 @@ impl Tracker {
         last: Option<DVec3>,
         len: f64,
         cyl: Cylinder,
-        exclude: Option<(DVec3, DVec3, f64)>,
+        exclude: Option<Section>,
         penalty: Penalty,
     ) -> (DVec3, u32) {
         self.search_limb_ext(hull, start, pred, last, len, cyl, 0.0, exclude, penalty)
@@ -1479,9 +1552,12 @@ impl Tracker {
         len: f64,
         cyl: Cylinder,
         ext: f64,
-        exclude: Option<(DVec3, DVec3, f64)>,
+        exclude: Option<Section>,
         penalty: Penalty,
     ) -> (DVec3, u32) {
+        let w_axis = self.params.axis_outside_weight;
+        let wrapped = |d: DVec3| penalty(d) + axis_outside(hull, w_axis, start, d, len);
+        let penalty: Penalty = if w_axis > 0.0 { &wrapped } else { penalty };
         let r = self.radius(cyl);
         let sweep = (2.5 * self.params.step_deg * self.widen)
             .to_radians()
@@ -1553,7 +1629,7 @@ impl Tracker {
         len: f64,
         r: f64,
         cyl: Cylinder,
-        exclude: Option<(DVec3, DVec3, f64)>,
+        exclude: Option<Section>,
         probe_holds_it: bool,
     ) {
         if matches!(cyl, Cylinder::Torso | Cylinder::Neck) || self.params.claimed_weight >= 1.0 {
@@ -1574,8 +1650,16 @@ impl Tracker {
     /// of its recent median.
     fn collapsed(&self, cyl: Cylinder) -> bool {
         let h = &self.limb_history[cyl.index()];
-        h.len() >= 6
-            && h[h.len() - 1] < self.params.chain_recover_fraction * median(&h[..h.len() - 1])
+        if h.len() < 6 {
+            return false;
+        }
+        let (last, before) = (h[h.len() - 1], &h[..h.len() - 1]);
+        let recent = before[before.len() - 3..]
+            .iter()
+            .copied()
+            .fold(f64::MIN, f64::max);
+        last < self.params.chain_recover_fraction * median(before)
+            || last < self.params.chain_drop_fraction * recent
     }
 
     /// Re-acquires a two-bone chain (upper arm and forearm, thigh and shank)
@@ -1593,18 +1677,23 @@ impl Tracker {
         starts: &[DVec3],
         current: (DVec3, DVec3),
         bones: [(f64, Cylinder); 2],
-        exclude: Option<(DVec3, DVec3, f64)>,
+        exclude: Option<Section>,
         pen_upper: Penalty,
         pen_lower: PairPenalty,
     ) -> Option<(usize, DVec3, DVec3)> {
         let [(l1, c1), (l2, c2)] = bones;
         let (r1, r2) = (self.radius(c1), self.radius(c2));
         let params = &self.params;
+        let w_axis = params.axis_outside_weight;
+        let outside = |start: DVec3, u: DVec3, f: DVec3| {
+            axis_outside(hull, w_axis, start, u, l1)
+                + axis_outside(hull, w_axis, start + u * l1, f, l2)
+        };
         let total = |probe: &LocalPoints, start: DVec3, u: DVec3, f: DVec3| {
             let a = score_on(probe, params, start, u, l1, r1).0;
             let b = score_on(probe, params, start + u * l1, f, l2, r2).0;
             let s = a + b;
-            s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0)
+            s - (pen_upper(u) + pen_lower(u, f) + outside(start, u, f)) * s.abs().max(1.0)
         };
         // One set of buffers per rayon worker (each searches every
         // `workers`-th start in turn); a start's result does not depend on
@@ -1638,15 +1727,12 @@ impl Tracker {
             } else {
                 f64::MIN
             };
-            let (u, f) = best_chain_in(
-                params,
-                widen,
-                sc,
-                start,
-                [(l1, r1), (l2, r2)],
-                pen_upper,
-                pen_lower,
-            );
+            // The axis penalty needs the start, which the penalties lack.
+            let up = |u: DVec3| pen_upper(u) + axis_outside(hull, w_axis, start, u, l1);
+            let lo = |u: DVec3, f: DVec3| {
+                pen_lower(u, f) + axis_outside(hull, w_axis, start + u * l1, f, l2)
+            };
+            let (u, f) = best_chain_in(params, widen, sc, start, [(l1, r1), (l2, r2)], &up, &lo);
             (now, total(&sc.probe, start, u, f), u, f)
         };
         let mut found: Vec<(usize, (f64, f64, DVec3, DVec3))> = pool[..workers]

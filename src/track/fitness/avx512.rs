@@ -94,11 +94,12 @@ pub(super) fn gather_run(
     let (sx, sy, sz) = (set(c.seg.x), set(c.seg.y), set(c.seg.z));
     let (inv, lim2) = (set(c.inv_len2), set(c.lim2));
     let (zero, one, cw) = (_mm512_setzero_ps(), set(1.0), set(k.claimed_weight));
-    let torso = c.torso.map(|(s, d, tr2)| {
+    let torso = c.torso.map(|t| {
         (
-            (set(s.x), set(s.y), set(s.z)),
-            (set(d.x), set(d.y), set(d.z)),
-            set(tr2),
+            (set(t.start.x), set(t.start.y), set(t.start.z)),
+            (set(t.axis.x), set(t.axis.y), set(t.axis.z)),
+            (set(t.across.x), set(t.across.y), set(t.across.z)),
+            (set(t.depth.x), set(t.depth.y), set(t.depth.z)),
         )
     });
     let lane = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
@@ -140,21 +141,19 @@ pub(super) fn gather_run(
             _mm512_sub_ps(ez, _mm512_mul_ps(sz, t)),
         );
         keep &= _mm512_cmp_ps_mask::<_CMP_NGT_UQ>(dot(fx, fy, fz, fx, fy, fz), lim2);
-        // Outside the torso cylinder.
-        if let Some(((tx, ty, tz), (dx, dy, dz), tr2)) = torso {
+        // Outside the torso section.
+        if let Some(((tx, ty, tz), (dx, dy, dz), (ux, uy, uz), (vx, vy, vz))) = torso {
             let (wx, wy, wz) = (
                 _mm512_sub_ps(px, tx),
                 _mm512_sub_ps(py, ty),
                 _mm512_sub_ps(pz, tz),
             );
             let tt = dot(wx, wy, wz, dx, dy, dz);
-            let (gx, gy, gz) = (
-                _mm512_sub_ps(wx, _mm512_mul_ps(dx, tt)),
-                _mm512_sub_ps(wy, _mm512_mul_ps(dy, tt)),
-                _mm512_sub_ps(wz, _mm512_mul_ps(dz, tt)),
-            );
+            let u = dot(wx, wy, wz, ux, uy, uz);
+            let v = dot(wx, wy, wz, vx, vy, vz);
+            let e = _mm512_add_ps(_mm512_mul_ps(u, u), _mm512_mul_ps(v, v));
             let inside = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(tt, zero)
-                & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(dot(gx, gy, gz, gx, gy, gz), tr2);
+                & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(e, one);
             keep &= !inside;
         }
         if keep == 0 {
