@@ -389,12 +389,7 @@ fn the_capsule_gather_equals_the_closure_gather() {
                 let q = p - cap.a;
                 let t = (q.dot(cap.seg) * cap.inv_len2).clamp(0.0, 1.0);
                 let far = (q - cap.seg * t).length_squared() > cap.lim2;
-                let in_torso = cap.torso.is_some_and(|t| {
-                    let w = p - t.start;
-                    let (u, v) = (w.dot(t.across), w.dot(t.depth));
-                    (w.dot(t.axis) > 0.0) & (u * u + v * v < 1.0)
-                });
-                far | in_torso
+                far | cap.torso.is_some_and(|t| t.contains(p))
             },
         );
         assert_eq!(fast, slow, "capsule {k}");

@@ -1684,16 +1684,18 @@ impl Tracker {
         let [(l1, c1), (l2, c2)] = bones;
         let (r1, r2) = (self.radius(c1), self.radius(c2));
         let params = &self.params;
+        // The penalties with the axis penalty, which needs the chain's start.
         let w_axis = params.axis_outside_weight;
-        let outside = |start: DVec3, u: DVec3, f: DVec3| {
-            axis_outside(hull, w_axis, start, u, l1)
-                + axis_outside(hull, w_axis, start + u * l1, f, l2)
+        let upper_at =
+            |start: DVec3, u: DVec3| pen_upper(u) + axis_outside(hull, w_axis, start, u, l1);
+        let lower_at = |start: DVec3, u: DVec3, f: DVec3| {
+            pen_lower(u, f) + axis_outside(hull, w_axis, start + u * l1, f, l2)
         };
         let total = |probe: &LocalPoints, start: DVec3, u: DVec3, f: DVec3| {
             let a = score_on(probe, params, start, u, l1, r1).0;
             let b = score_on(probe, params, start + u * l1, f, l2, r2).0;
             let s = a + b;
-            s - (pen_upper(u) + pen_lower(u, f) + outside(start, u, f)) * s.abs().max(1.0)
+            s - (upper_at(start, u) + lower_at(start, u, f)) * s.abs().max(1.0)
         };
         // One set of buffers per rayon worker (each searches every
         // `workers`-th start in turn); a start's result does not depend on
@@ -1727,11 +1729,8 @@ impl Tracker {
             } else {
                 f64::MIN
             };
-            // The axis penalty needs the start, which the penalties lack.
-            let up = |u: DVec3| pen_upper(u) + axis_outside(hull, w_axis, start, u, l1);
-            let lo = |u: DVec3, f: DVec3| {
-                pen_lower(u, f) + axis_outside(hull, w_axis, start + u * l1, f, l2)
-            };
+            let up = |u: DVec3| upper_at(start, u);
+            let lo = |u: DVec3, f: DVec3| lower_at(start, u, f);
             let (u, f) = best_chain_in(params, widen, sc, start, [(l1, r1), (l2, r2)], &up, &lo);
             (now, total(&sc.probe, start, u, f), u, f)
         };
