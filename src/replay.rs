@@ -97,6 +97,8 @@ pub struct Recoveries {
     pub chains: u64,
     /// Fits taken from a second try started at the hull's middle.
     pub relocations: u64,
+    /// Fits taken from a try turned half round about the spine.
+    pub flips: u64,
 }
 
 pub fn track_params(cfg: &Config, voxel_mm: f64) -> TrackParams {
@@ -281,6 +283,7 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
             limbs: t.recoveries,
             chains: t.chain_recoveries,
             relocations: t.relocations,
+            flips: t.flips,
         };
     }
     if let Some(p) = &opts.report {

@@ -229,7 +229,10 @@ impl CarvedWalk {
 fn a_fit_beside_the_person_is_relocated_onto_them() {
     use voxcap_core::skeleton::Joint;
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
+    // 120 framesets: from a render of 40–60 the T-pose gives a torso 50–70 mm
+    // too long (the profile the 300-frameset walk gets is within 1 mm), and
+    // with the torso held to the head that error shows in the root.
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
     let truth = walk.reader.read_truth().unwrap();
     let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
     let mut tracker = None;
@@ -396,4 +399,101 @@ fn the_capsule_gather_equals_the_closure_gather() {
         kept += fast.len();
     }
     assert!(kept > 10_000, "the capsules held points: {kept}");
+}
+
+/// A fit turned half round about the spine (facing backwards, as after a
+/// turn the tracker overshot) has its feet pointing backwards from its
+/// pelvis; after two such framesets the tracker tries the fit turned back,
+/// and takes it. With the check off the turned fit stays turned, so the
+/// test sees the check's effect, not the searches'.
+#[test]
+fn a_fit_facing_backwards_is_turned_round() {
+    use glam::DQuat;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 45);
+    let truth = walk.reader.read_truth().unwrap();
+    let first = walk.first();
+    let mut facing = Vec::new();
+    for flip_after in [2, 0] {
+        let mut params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+        params.flip_after = flip_after;
+        let mut tracker = None;
+        for i in first..walk.reader.len() {
+            let pulse = walk.reader.frameset(i).pulse;
+            let hull = walk.carve(i);
+            let Some(t) = tracker.as_mut() else {
+                tracker = voxcap::pipeline::start_tracker(hull, cfg.volume.voxel_mm, None, &params);
+                continue;
+            };
+            if i == first + 25 {
+                let s = *t.state();
+                let q = DQuat::from_axis_angle(s.dir(Joint::Breast), std::f64::consts::PI);
+                let mut turned = s;
+                for j in Joint::ALL.into_iter().skip(2) {
+                    turned.set_dir(j, q * s.dir(j));
+                }
+                t.reset(turned);
+            }
+            let out = t.track(hull);
+            if i == first + 32 {
+                let tj = truth.iter().find(|t| t.pulse == pulse).unwrap().joints;
+                let hips = |j: &voxcap_core::skeleton::JointPositions| {
+                    (j.get(Joint::LHip) - j.get(Joint::RHip)).normalize()
+                };
+                facing.push((hips(&out.joints).dot(hips(&tj)), t.flips));
+                break;
+            }
+        }
+    }
+    let (with, flips) = facing[0];
+    assert_eq!(flips, 1, "the turned fit was turned back once");
+    assert!(
+        with > 0.9,
+        "hips {with:.2} (cos) from the truth's after the turn back"
+    );
+    let (without, flips) = facing[1];
+    assert_eq!(flips, 0);
+    assert!(
+        without < 0.0,
+        "without the check the fit stays turned (cos {without:.2})"
+    );
+}
+
+/// The head search finds the head sphere from a guess 45 mm off: the ball
+/// whose shell holds the head's surface voxels, on a real carved frameset.
+#[test]
+fn the_head_is_found_from_a_guess_beside_it() {
+    use glam::DVec3;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
+    let truth = walk.reader.read_truth().unwrap();
+    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let first = walk.first();
+    let hull = walk.carve(first).clone();
+    let mut t = voxcap::pipeline::start_tracker(&hull, cfg.volume.voxel_mm, None, &params)
+        .expect("initialised from the T-pose");
+    let i = first + 30;
+    let pulse = walk.reader.frameset(i).pulse;
+    let head = truth
+        .iter()
+        .find(|t| t.pulse == pulse)
+        .unwrap()
+        .joints
+        .get(Joint::Head);
+    let hull = walk.carve(i);
+    let r = t.profile().head_radius + cfg.volume.voxel_mm;
+    for off in [
+        DVec3::new(30.0, -25.0, 25.0),
+        DVec3::new(-35.0, 20.0, -20.0),
+        DVec3::new(0.0, 0.0, -45.0),
+    ] {
+        let found = t.find_head(hull, head + off, r, 64.0);
+        let err = (found - head).length();
+        assert!(
+            err < 15.0,
+            "head found {err:.0} mm from the truth from {off}"
+        );
+    }
 }

@@ -724,6 +724,22 @@ impl LocalPoints {
         count
     }
 
+    /// The points within `r` of `centre`, and of those the ones within
+    /// `core` (`core` ≤ `r`), in one pass.
+    pub fn count_ball_and_core(&self, centre: Vec3, r: f32, core: f32) -> (u32, u32) {
+        let (r2, c2) = (r * r, core * core);
+        let (mut ball, mut inner) = (0u32, 0u32);
+        let n = self.x.len();
+        let (xs, ys, zs) = (&self.x[..n], &self.y[..n], &self.z[..n]);
+        for i in 0..n {
+            let (dx, dy, dz) = (xs[i] - centre.x, ys[i] - centre.y, zs[i] - centre.z);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            ball += (d2 <= r2) as u32;
+            inner += (d2 <= c2) as u32;
+        }
+        (ball, inner)
+    }
+
     /// Every `k`-th point into `out` (a subsample for coarse searches).
     pub fn subsample_into(&self, k: usize, out: &mut LocalPoints) {
         out.clear_for(self.anchor);
@@ -1094,6 +1110,12 @@ mod tests {
             assert!(got.abs_diff(brute) <= 2, "{got} vs {brute}");
             let sb = v.iter().filter(|p| (**p - s).length() <= r).count() as u32;
             assert!(l.count_sphere(s, r).abs_diff(sb) <= 1);
+            // The ball and its core in one pass are the two spheres' counts.
+            let core = 0.6 * r;
+            assert_eq!(
+                l.count_ball_and_core(s, r, core),
+                (l.count_sphere(s, r), l.count_sphere(s, core))
+            );
         }
     }
 }

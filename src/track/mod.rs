@@ -113,6 +113,25 @@ pub struct TrackParams {
     /// the hull does too). Standing, the lowest joint (a toe) sits 20–90 mm
     /// above the sole.
     pub max_float_mm: f64,
+    /// The spine points at the head (the head sphere, found alone near its
+    /// prediction, is the torso's most reliable landmark): a torso direction
+    /// more than `spine_head_tolerance_deg` from root→head loses this
+    /// fraction of its fit per 10° beyond. 0 turns it off.
+    pub spine_head_weight: f64,
+    pub spine_head_tolerance_deg: f64,
+    /// Largest lean of the neck from the spine, and of the head from the
+    /// neck, degrees (the CMU dancer's reach 43° and 19°).
+    pub max_neck_lean_deg: f64,
+    pub max_head_tilt_deg: f64,
+    /// A symmetric body fits its hull facing either way, and a fit that
+    /// overshot a turn can settle facing backwards; its feet then point
+    /// backwards from its pelvis (which a standing person's feet never do).
+    /// After `flip_after` such framesets in a row the fit is tried turned
+    /// half round about the spine, and the turned fit is taken when its feet
+    /// point forwards and it explains at least `flip_margin` times the
+    /// voxels. 0 turns it off.
+    pub flip_after: u32,
+    pub flip_margin: f64,
     /// The root stays inside this box (the capture volume), mm.
     pub bounds_mm: Option<(DVec3, DVec3)>,
 }
@@ -149,6 +168,12 @@ impl Default for TrackParams {
             max_root_step_mm: 120.0,
             max_turn_deg: 40.0,
             max_float_mm: 130.0,
+            spine_head_weight: 0.5,
+            spine_head_tolerance_deg: 5.0,
+            max_neck_lean_deg: 70.0,
+            max_head_tilt_deg: 45.0,
+            flip_after: 2,
+            flip_margin: 0.95,
             bounds_mm: None,
         }
     }
@@ -199,9 +224,15 @@ pub struct Tracker {
     last_good: State,
     /// Fits tried again from the hull's middle, and taken.
     pub relocations: u64,
+    /// Fits tried turned half round, and taken.
+    pub flips: u64,
+    /// Framesets in a row whose fit's feet point backwards.
+    backwards: u32,
     centre_scratch: (Vec<f32>, Vec<f32>),
     /// The current hull's lowest surface voxel, mm.
     hull_bottom_z: Option<f64>,
+    /// The head centre found on the current hull (see [`Tracker::find_head`]).
+    head_found: Option<DVec3>,
 }
 
 /// The buffers a search works in.
@@ -293,8 +324,11 @@ impl Tracker {
             widen: 1.0,
             last_good: state,
             relocations: 0,
+            flips: 0,
+            backwards: 0,
             centre_scratch: Default::default(),
             hull_bottom_z: None,
+            head_found: None,
         };
         t.girdle_cos = girdle_cos;
         t.push_state();
@@ -934,7 +968,36 @@ impl Tracker {
         }
         s.root = root;
 
-        // --- Torso (breast).
+        // --- Torso (breast), held towards the head.
+        let head_axis = if self.params.spine_head_weight > 0.0 {
+            let h = self.find_head(hull, head0 + (root - pred.root), head_r, reach_root);
+            // Trusted only where a head can be: about the spine's and neck's
+            // length from the root, near the predicted spine.
+            let rest = l(Joint::Breast) + l(Joint::Neck) + l(Joint::Head);
+            let dist = (h - root).length();
+            (h - root).try_normalize().filter(|axis| {
+                axis.angle_between(pred.dir(Joint::Breast)) < 30f64.to_radians()
+                    && dist > 0.85 * rest
+                    && dist < 1.1 * rest
+            })
+        } else {
+            None
+        };
+        let (w_head, tol_head) = (
+            self.params.spine_head_weight,
+            self.params.spine_head_tolerance_deg.to_radians(),
+        );
+        let spine_head = move |d: DVec3| match head_axis {
+            Some(axis) => {
+                let beyond = d.angle_between(axis) - tol_head;
+                if beyond > 0.0 {
+                    w_head * beyond / 10f64.to_radians()
+                } else {
+                    0.0
+                }
+            }
+            None => 0.0,
+        };
         let (d, f) = self.search_limb_ext(
             hull,
             root,
@@ -944,7 +1007,7 @@ impl Tracker {
             Cylinder::Torso,
             self.extension(Cylinder::Torso),
             None,
-            &|_| 0.0,
+            &spine_head,
         );
         s.set_dir(Joint::Breast, d);
         fitness[Cylinder::Torso.index()] = f;
@@ -1130,8 +1193,9 @@ impl Tracker {
 
         // --- Neck and head.
         let bp = pos.get(Joint::Breast);
-        // The neck leans at most 70° from the spine.
-        let neck_limit = move |n: DVec3| flex_limit(spine, n, 70.0);
+        // The neck leans at most `max_neck_lean_deg` from the spine.
+        let max_neck = self.params.max_neck_lean_deg;
+        let neck_limit = move |n: DVec3| flex_limit(spine, n, max_neck);
         let (d, f) = self.search_limb(
             hull,
             bp,
@@ -1158,8 +1222,11 @@ impl Tracker {
             let c = (np + d * head_len).as_vec3() - t.sc.probe.anchor;
             t.sc.probe.count_sphere(c, head_r as f32)
         };
+        let neck_dir = d;
+        let max_tilt = self.params.max_head_tilt_deg;
+        let head_ref = (head_score(self, pred.dir(Joint::Head)) as f64).max(1.0);
         let hd = search_sphere_dir(
-            |d| head_score(self, d) as f64,
+            |d| head_score(self, d) as f64 - head_ref * flex_limit(neck_dir, d, max_tilt),
             pred.dir(Joint::Head),
             (self.params.step_deg * 2.0 * widen).to_radians(),
             self.params.min_step_deg.to_radians(),
@@ -1316,6 +1383,7 @@ impl Tracker {
     /// pass from that result with every part.
     pub fn track(&mut self, hull: &Hull) -> TrackOutput {
         self.hull_bottom_z = hull.surface_mm.iter().map(|p| p.z as f64).reduce(f64::min);
+        self.head_found = None;
         let lengths = self.profile.lengths;
         let pred = self.predict();
         let predicted = pred.positions(&lengths);
@@ -1356,8 +1424,41 @@ impl Tracker {
                 }
             }
         }
+        // --- Facing: a fit whose feet point backwards, turned half round
+        // about the spine and refitted.
+        let mut flipped = false;
+        self.backwards = if feet_backwards(&s) {
+            self.backwards + 1
+        } else {
+            0
+        };
+        if self.params.flip_after > 0 && self.backwards >= self.params.flip_after {
+            self.backwards = 0;
+            let kept = self.limb_history.clone();
+            let q = DQuat::from_axis_angle(s.dir(Joint::Breast), PI);
+            let mut start = s;
+            for j in Joint::ALL.into_iter().skip(2) {
+                start.set_dir(j, q * s.dir(j));
+            }
+            let (c1, _, _) = self.fit_pass(hull, start, &core, 1.0);
+            let (c2, f2, h2) = self.fit_pass(hull, c1, &Cylinder::ALL, 0.5);
+            let t2 = sum(&f2, h2);
+            if !feet_backwards(&c2) && t2 >= total * self.params.flip_margin {
+                self.flips += 1;
+                flipped = true;
+                (s, fitness, head_fitness, total) = (c2, f2, h2, t2);
+            } else {
+                self.limb_history = kept;
+            }
+        }
         // --- Step 5 and loss detection.
         self.state = s;
+        if flipped {
+            // The grey series would read the turn as a spin.
+            for series in &mut self.series {
+                series.clear();
+            }
+        }
         self.push_state();
         let lost = self.history.len() >= 10 && total < 0.5 * reference;
         if self.history.len() < 10 || total >= 0.8 * reference {
@@ -1518,6 +1619,68 @@ impl Tracker {
     }
 
     /// How far a cylinder reaches behind its parent joint, mm.
+    /// The centre of the head sphere near `guess`: the ball of radius `r`
+    /// whose shell holds the most surface voxels (less those deep inside),
+    /// by a hill climb within `reach`.
+    pub fn find_head(&mut self, hull: &Hull, guess: DVec3, r: f64, reach: f64) -> DVec3 {
+        // A second pass on the same hull starts next to the first's answer,
+        // which is then a maximum already.
+        if let Some(found) = self.head_found
+            && (found - guess).length() <= 0.25 * reach
+        {
+            return found;
+        }
+        let found = self.climb_to_head(hull, guess, r, reach);
+        self.head_found = Some(found);
+        found
+    }
+
+    fn climb_to_head(&mut self, hull: &Hull, guess: DVec3, r: f64, reach: f64) -> DVec3 {
+        self.gather(hull, guess, guess, r, reach, None);
+        // Voxels deep inside the ball are another part's (a hand, a
+        // shoulder): the head's own surface lies on the ball's shell.
+        let (core, w_core) = (
+            (self.params.core_fraction * r) as f32,
+            1.0 + self.params.core_penalty,
+        );
+        let count = |probe: &LocalPoints, c: DVec3| {
+            let (ball, inner) =
+                probe.count_ball_and_core(c.as_vec3() - probe.anchor, r as f32, core);
+            ball as f64 - w_core * inner as f64
+        };
+        // Steps of 4 mm and more on the subsample, the finer on every point.
+        let mut at = guess;
+        let mut step = (reach / 4.0).max(2.0);
+        for (probe, smallest) in [(&self.sc.probe_sub, 4.0), (&self.sc.probe, 1.0)] {
+            let mut best = count(probe, at);
+            while step >= smallest {
+                let mut moved = false;
+                for d in [
+                    DVec3::X,
+                    -DVec3::X,
+                    DVec3::Y,
+                    -DVec3::Y,
+                    DVec3::Z,
+                    -DVec3::Z,
+                ] {
+                    let c = at + d * step;
+                    if (c - guess).length() > reach {
+                        continue;
+                    }
+                    let n = count(probe, c);
+                    if n > best {
+                        (best, at) = (n, c);
+                        moved = true;
+                    }
+                }
+                if !moved {
+                    step /= 2.0;
+                }
+            }
+        }
+        at
+    }
+
     fn extension(&self, c: Cylinder) -> f64 {
         match c {
             Cylinder::Torso => self.params.pelvis_extension * self.profile.length(Joint::Breast),
@@ -1859,6 +2022,14 @@ fn flex_limit(parent: DVec3, child: DVec3, max_deg: f64) -> f64 {
     let c = parent.dot(child);
     let lim = max_deg.to_radians().cos();
     if c < lim { 5.0 * (lim - c) } else { 0.0 }
+}
+
+/// The feet of `s` point backwards from its pelvis (on average).
+fn feet_backwards(s: &State) -> bool {
+    let fwd = (s.dir(Joint::LHip) - s.dir(Joint::RHip))
+        .cross(s.dir(Joint::Breast))
+        .normalize_or(DVec3::X);
+    s.dir(Joint::LFoot).dot(fwd) + s.dir(Joint::RFoot).dot(fwd) < 0.0
 }
 
 /// `n` directions spread evenly over the sphere (a Fibonacci lattice).
