@@ -497,3 +497,78 @@ fn the_head_is_found_from_a_guess_beside_it() {
         );
     }
 }
+
+/// No true bone passes through the torso (its section shrunk to 0.75, as
+/// [`TrackParams::torso_pierce_fraction`] has it), while a forearm folded
+/// from the elbow into the chest does: the evidence
+/// [`TrackParams::torso_pierce_weight`] penalises.
+///
+/// [`TrackParams::torso_pierce_fraction`]: voxcap::track::TrackParams::torso_pierce_fraction
+/// [`TrackParams::torso_pierce_weight`]: voxcap::track::TrackParams::torso_pierce_weight
+#[test]
+fn no_true_bone_passes_through_the_torso() {
+    use voxcap::body::Cylinder;
+    use voxcap::track::axis_inside;
+    use voxcap::track::fitness::Section;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
+    let truth = walk.reader.read_truth().unwrap();
+    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let first = walk.first();
+    let t = voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
+        .expect("initialised from the T-pose");
+    let r = t.profile().radius(Cylinder::Torso);
+    let f = params.torso_pierce_fraction;
+    let mut checked = 0;
+    for i in (first + 30..walk.reader.len()).step_by(15) {
+        let pulse = walk.reader.frameset(i).pulse;
+        let j = truth.iter().find(|t| t.pulse == pulse).unwrap().joints;
+        let (root, breast) = (j.get(Joint::Root), j.get(Joint::Breast));
+        let spine = (breast - root).normalize();
+        let lateral = j.get(Joint::LShoulder) - j.get(Joint::RShoulder);
+        let across = (lateral - spine * lateral.dot(spine)).normalize();
+        let section = Section {
+            start: root.as_vec3(),
+            axis: spine.as_vec3(),
+            across: (across / r).as_vec3(),
+            depth: (spine.cross(across) / r).as_vec3(),
+        };
+        for c in Cylinder::ALL
+            .into_iter()
+            .filter(|c| !matches!(c, Cylinder::Torso | Cylinder::Neck))
+        {
+            let (a, b) = (j.get(c.parent()), j.get(c.child()));
+            let inside = axis_inside(&section, f, 1.0, a, (b - a).normalize(), (b - a).length());
+            assert!(
+                inside <= 0.1,
+                "true {} {inside:.2} inside the torso at {i}",
+                c.name()
+            );
+        }
+        // Each forearm folded from its elbow to the middle of the chest,
+        // once the arms hang (the render opens with a T-pose).
+        for (sh, el, ha) in [
+            (Joint::LShoulder, Joint::LElbow, Joint::LHand),
+            (Joint::RShoulder, Joint::RElbow, Joint::RHand),
+        ] {
+            let e = j.get(el);
+            if j.get(sh).z - e.z < 150.0 {
+                continue;
+            }
+            let chest = root + (breast - root) * 0.6;
+            let len = (j.get(ha) - e).length();
+            let inside = axis_inside(&section, f, 1.0, e, (chest - e).normalize(), len);
+            assert!(
+                inside >= 0.3,
+                "a folded forearm only {inside:.2} inside at {i}"
+            );
+            assert_eq!(
+                axis_inside(&section, f, 0.0, e, (chest - e).normalize(), len),
+                0.0
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked >= 6, "only {checked} folded forearms checked");
+}

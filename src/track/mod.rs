@@ -94,6 +94,12 @@ pub struct TrackParams {
     /// a candidate loses this fraction of its fit per unit of the fraction
     /// of its axis that falls outside the hull's occupied voxels.
     pub axis_outside_weight: f64,
+    /// Nor does a limb pass through the torso: a candidate loses this
+    /// fraction of its fit per unit of the fraction of its axis inside the
+    /// torso's section shrunk to `torso_pierce_fraction` (a forearm
+    /// coasting without evidence would otherwise fold into the chest).
+    pub torso_pierce_weight: f64,
+    pub torso_pierce_fraction: f64,
     /// Largest elbow flexion, degrees (the forearm folding onto the upper arm).
     pub max_elbow_flex_deg: f64,
     /// A fit is tried again from the middle of the hull (see
@@ -163,6 +169,8 @@ impl Default for TrackParams {
             shifted_start_margin: 1.3,
             max_elbow_flex_deg: 135.0,
             axis_outside_weight: 1.0,
+            torso_pierce_weight: 1.0,
+            torso_pierce_fraction: 0.75,
             relocate_fraction: 0.7,
             relocate_mm: 150.0,
             max_root_step_mm: 120.0,
@@ -553,6 +561,60 @@ fn gather_segment_weighted(
             claimed_weight,
             cap,
         );
+    }
+}
+
+/// The fraction of the axis from `a` along `d` (`len` long) inside
+/// `section` shrunk to `fraction` of its size, times `weight`.
+pub fn axis_inside(
+    section: &Section,
+    fraction: f64,
+    weight: f64,
+    a: DVec3,
+    d: DVec3,
+    len: f64,
+) -> f64 {
+    if weight <= 0.0 || fraction <= 0.0 {
+        return 0.0;
+    }
+    let k = (1.0 / fraction) as f32;
+    let shrunk = Section {
+        across: section.across * k,
+        depth: section.depth * k,
+        ..*section
+    };
+    let n = ((len / 25.0).ceil() as usize).clamp(3, 16);
+    let inside = (0..n)
+        .filter(|i| shrunk.contains((a + d * (len * (*i as f64 + 0.5) / n as f64)).as_vec3()))
+        .count();
+    weight * inside as f64 / n as f64
+}
+
+/// The weights of the axis penalties (a copy of the tracker's settings a
+/// search's closures can hold).
+#[derive(Clone, Copy)]
+struct AxisWeights {
+    outside: f64,
+    pierce: f64,
+    pierce_fraction: f64,
+}
+
+impl AxisWeights {
+    fn of(params: &TrackParams) -> Self {
+        Self {
+            outside: params.axis_outside_weight,
+            pierce: params.torso_pierce_weight,
+            pierce_fraction: params.torso_pierce_fraction,
+        }
+    }
+
+    /// [`axis_outside`] and, where a limb's search has a torso section,
+    /// [`axis_inside`] it.
+    fn penalty(self, hull: &Hull, torso: Option<Section>, a: DVec3, d: DVec3, len: f64) -> f64 {
+        axis_outside(hull, self.outside, a, d, len)
+            + torso.map_or(0.0, |t| {
+                axis_inside(&t, self.pierce_fraction, self.pierce, a, d, len)
+            })
     }
 }
 
@@ -1718,9 +1780,9 @@ impl Tracker {
         exclude: Option<Section>,
         penalty: Penalty,
     ) -> (DVec3, u32) {
-        let w_axis = self.params.axis_outside_weight;
-        let wrapped = |d: DVec3| penalty(d) + axis_outside(hull, w_axis, start, d, len);
-        let penalty: Penalty = if w_axis > 0.0 { &wrapped } else { penalty };
+        let axis = AxisWeights::of(&self.params);
+        let wrapped = |d: DVec3| penalty(d) + axis.penalty(hull, exclude, start, d, len);
+        let penalty: Penalty = &wrapped;
         let r = self.radius(cyl);
         let sweep = (2.5 * self.params.step_deg * self.widen)
             .to_radians()
@@ -1848,11 +1910,11 @@ impl Tracker {
         let (r1, r2) = (self.radius(c1), self.radius(c2));
         let params = &self.params;
         // The penalties with the axis penalty, which needs the chain's start.
-        let w_axis = params.axis_outside_weight;
+        let axis = AxisWeights::of(params);
         let upper_at =
-            |start: DVec3, u: DVec3| pen_upper(u) + axis_outside(hull, w_axis, start, u, l1);
+            |start: DVec3, u: DVec3| pen_upper(u) + axis.penalty(hull, exclude, start, u, l1);
         let lower_at = |start: DVec3, u: DVec3, f: DVec3| {
-            pen_lower(u, f) + axis_outside(hull, w_axis, start + u * l1, f, l2)
+            pen_lower(u, f) + axis.penalty(hull, exclude, start + u * l1, f, l2)
         };
         let total = |probe: &LocalPoints, start: DVec3, u: DVec3, f: DVec3| {
             let a = score_on(probe, params, start, u, l1, r1).0;
