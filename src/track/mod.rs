@@ -1680,7 +1680,6 @@ impl Tracker {
         out
     }
 
-    /// How far a cylinder reaches behind its parent joint, mm.
     /// The centre of the head sphere near `guess`: the ball of radius `r`
     /// whose shell holds the most surface voxels (less those deep inside),
     /// by a hill climb within `reach`.
@@ -1743,6 +1742,7 @@ impl Tracker {
         at
     }
 
+    /// How far a cylinder reaches behind its parent joint, mm.
     fn extension(&self, c: Cylinder) -> f64 {
         match c {
             Cylinder::Torso => self.params.pelvis_extension * self.profile.length(Joint::Breast),
