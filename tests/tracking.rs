@@ -177,6 +177,7 @@ fn fast_replay_is_deterministic() {
 /// carves its framesets.
 struct CarvedWalk {
     reader: voxcap_core::session::SessionReader,
+    truth: Vec<voxcap_core::session::TruthRecord>,
     rec: voxcap::reconstruct::Reconstructor,
     scratch: Vec<u8>,
     bufs: Vec<Vec<u8>>,
@@ -196,8 +197,10 @@ impl CarvedWalk {
         let rec =
             Reconstructor::new(&rig, &cfg.volume, &cfg.raw.silhouette, &cfg.raw.carve, bg).unwrap();
         let bufs = vec![Vec::new(); rig.cameras.len()];
+        let truth = reader.read_truth().unwrap();
         let walk = CarvedWalk {
             reader,
+            truth,
             rec,
             scratch: Vec::new(),
             bufs,
@@ -208,6 +211,12 @@ impl CarvedWalk {
     /// The first frameset after the empty room.
     fn first(&self) -> usize {
         self.reader.manifest().background_framesets as usize
+    }
+
+    /// The true joints of frameset `i`.
+    fn truth(&self, i: usize) -> voxcap_core::skeleton::JointPositions {
+        let pulse = self.reader.frameset(i).pulse;
+        self.truth.iter().find(|t| t.pulse == pulse).unwrap().joints
     }
 
     /// Carves frameset `i`.
@@ -233,23 +242,16 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
     // too long (the profile the 300-frameset walk gets is within 1 mm), and
     // with the torso held to the head that error shows in the root.
     let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
-    let truth = walk.reader.read_truth().unwrap();
     let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
     let mut tracker = None;
     let first = walk.first();
     for i in first..walk.reader.len() {
-        let pulse = walk.reader.frameset(i).pulse;
+        let true_root = walk.truth(i).get(Joint::Root);
         let hull = walk.carve(i);
         let Some(t) = tracker.as_mut() else {
             tracker = voxcap::pipeline::start_tracker(hull, cfg.volume.voxel_mm, None, &params);
             continue;
         };
-        let true_root = truth
-            .iter()
-            .find(|t| t.pulse == pulse)
-            .unwrap()
-            .joints
-            .get(Joint::Root);
         if i == first + 25 {
             let mut off = *t.state();
             off.root.x += 400.0;
@@ -281,10 +283,8 @@ fn true_bone_axes_lie_inside_the_hull() {
     let dir = tempfile::tempdir().unwrap();
     // Past the opening T-pose: the arms are down.
     let (_, mut walk) = CarvedWalk::render(dir.path(), 40);
-    let truth = walk.reader.read_truth().unwrap();
     let i = walk.first() + 38;
-    let pulse = walk.reader.frameset(i).pulse;
-    let joints = truth.iter().find(|t| t.pulse == pulse).unwrap().joints;
+    let joints = walk.truth(i);
     let hull = walk.carve(i);
     let mut worst = 0.0f64;
     for c in Cylinder::ALL {
@@ -412,7 +412,6 @@ fn a_fit_facing_backwards_is_turned_round() {
     use voxcap_core::skeleton::Joint;
     let dir = tempfile::tempdir().unwrap();
     let (cfg, mut walk) = CarvedWalk::render(dir.path(), 45);
-    let truth = walk.reader.read_truth().unwrap();
     let first = walk.first();
     let mut facing = Vec::new();
     for flip_after in [2, 0] {
@@ -420,7 +419,6 @@ fn a_fit_facing_backwards_is_turned_round() {
         params.flip_after = flip_after;
         let mut tracker = None;
         for i in first..walk.reader.len() {
-            let pulse = walk.reader.frameset(i).pulse;
             let hull = walk.carve(i);
             let Some(t) = tracker.as_mut() else {
                 tracker = voxcap::pipeline::start_tracker(hull, cfg.volume.voxel_mm, None, &params);
@@ -437,7 +435,7 @@ fn a_fit_facing_backwards_is_turned_round() {
             }
             let out = t.track(hull);
             if i == first + 32 {
-                let tj = truth.iter().find(|t| t.pulse == pulse).unwrap().joints;
+                let tj = walk.truth(i);
                 let hips = |j: &voxcap_core::skeleton::JointPositions| {
                     (j.get(Joint::LHip) - j.get(Joint::RHip)).normalize()
                 };
@@ -468,20 +466,13 @@ fn the_head_is_found_from_a_guess_beside_it() {
     use voxcap_core::skeleton::Joint;
     let dir = tempfile::tempdir().unwrap();
     let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
-    let truth = walk.reader.read_truth().unwrap();
     let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
     let first = walk.first();
     let hull = walk.carve(first).clone();
     let mut t = voxcap::pipeline::start_tracker(&hull, cfg.volume.voxel_mm, None, &params)
         .expect("initialised from the T-pose");
     let i = first + 30;
-    let pulse = walk.reader.frameset(i).pulse;
-    let head = truth
-        .iter()
-        .find(|t| t.pulse == pulse)
-        .unwrap()
-        .joints
-        .get(Joint::Head);
+    let head = walk.truth(i).get(Joint::Head);
     let hull = walk.carve(i);
     let r = t.profile().head_radius + cfg.volume.voxel_mm;
     for off in [
@@ -513,7 +504,6 @@ fn no_true_bone_passes_through_the_torso() {
     use voxcap_core::skeleton::Joint;
     let dir = tempfile::tempdir().unwrap();
     let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
-    let truth = walk.reader.read_truth().unwrap();
     let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
     let first = walk.first();
     let t = voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
@@ -522,8 +512,7 @@ fn no_true_bone_passes_through_the_torso() {
     let f = params.torso_pierce_fraction;
     let mut checked = 0;
     for i in (first + 30..walk.reader.len()).step_by(15) {
-        let pulse = walk.reader.frameset(i).pulse;
-        let j = truth.iter().find(|t| t.pulse == pulse).unwrap().joints;
+        let j = walk.truth(i);
         let (root, breast) = (j.get(Joint::Root), j.get(Joint::Breast));
         let spine = (breast - root).normalize();
         let lateral = j.get(Joint::LShoulder) - j.get(Joint::RShoulder);

@@ -37,6 +37,16 @@ type Penalty<'a> = &'a (dyn Fn(DVec3) -> f64 + Sync);
 /// The same for a two-bone chain (upper, lower).
 type PairPenalty<'a> = &'a (dyn Fn(DVec3, DVec3) -> f64 + Sync);
 
+/// The six unit steps of a hill climb in space (root search, head search).
+const AXES: [DVec3; 6] = [
+    DVec3::X,
+    DVec3::NEG_X,
+    DVec3::Y,
+    DVec3::NEG_Y,
+    DVec3::Z,
+    DVec3::NEG_Z,
+];
+
 /// Tracker settings.
 #[derive(Clone, Debug)]
 pub struct TrackParams {
@@ -997,14 +1007,7 @@ impl Tracker {
                 centre = Some((delta, bound));
             }
             let mut moved = false;
-            for d in [
-                DVec3::X,
-                -DVec3::X,
-                DVec3::Y,
-                -DVec3::Y,
-                DVec3::Z,
-                -DVec3::Z,
-            ] {
+            for d in AXES {
                 let cand = delta + d * step;
                 let on = if covered(centre, cand, 0.0) {
                     &focus
@@ -1440,23 +1443,29 @@ impl Tracker {
         (s, fitness, head_fitness)
     }
 
-    /// Tracks one frameset's hull: a pass from the prediction with the root
-    /// placed by the slow parts (torso, neck, head, thighs), then a refining
-    /// pass from that result with every part.
-    pub fn track(&mut self, hull: &Hull) -> TrackOutput {
-        self.hull_bottom_z = hull.surface_mm.iter().map(|p| p.z as f64).reduce(f64::min);
-        self.head_found = None;
-        let lengths = self.profile.lengths;
-        let pred = self.predict();
-        let predicted = pred.positions(&lengths);
+    /// The two passes of one fit from `start`: the root placed by the slow
+    /// parts (torso, neck, head, thighs), then a refining pass from that
+    /// result with every part.
+    fn fit_from(&mut self, hull: &Hull, start: State) -> (State, [u32; 12], u32) {
         let core = [
             Cylinder::Torso,
             Cylinder::Neck,
             Cylinder::LThigh,
             Cylinder::RThigh,
         ];
-        let (s1, _, _) = self.fit_pass(hull, pred, &core, 1.0);
-        let (mut s, mut fitness, mut head_fitness) = self.fit_pass(hull, s1, &Cylinder::ALL, 0.5);
+        let (s1, _, _) = self.fit_pass(hull, start, &core, 1.0);
+        self.fit_pass(hull, s1, &Cylinder::ALL, 0.5)
+    }
+
+    /// Tracks one frameset's hull: [`Self::fit_from`] the prediction, tried
+    /// again from elsewhere when it explains too little or faces backwards.
+    pub fn track(&mut self, hull: &Hull) -> TrackOutput {
+        self.hull_bottom_z = hull.surface_mm.iter().map(|p| p.z as f64).reduce(f64::min);
+        self.head_found = None;
+        let lengths = self.profile.lengths;
+        let pred = self.predict();
+        let predicted = pred.positions(&lengths);
+        let (mut s, mut fitness, mut head_fitness) = self.fit_from(hull, pred);
         let sum = |f: &[u32; 12], h: u32| f.iter().map(|v| *v as f64).sum::<f64>() + h as f64;
         let mut total = sum(&fitness, head_fitness);
         let reference = median(&self.history);
@@ -1475,8 +1484,7 @@ impl Tracker {
                 let mut start = self.last_good;
                 start.root.x = c.x;
                 start.root.y = c.y;
-                let (c1, _, _) = self.fit_pass(hull, start, &core, 1.0);
-                let (c2, f2, h2) = self.fit_pass(hull, c1, &Cylinder::ALL, 0.5);
+                let (c2, f2, h2) = self.fit_from(hull, start);
                 let t2 = sum(&f2, h2);
                 if t2 > total * 1.05 {
                     self.relocations += 1;
@@ -1502,8 +1510,7 @@ impl Tracker {
             for j in Joint::ALL.into_iter().skip(2) {
                 start.set_dir(j, q * s.dir(j));
             }
-            let (c1, _, _) = self.fit_pass(hull, start, &core, 1.0);
-            let (c2, f2, h2) = self.fit_pass(hull, c1, &Cylinder::ALL, 0.5);
+            let (c2, f2, h2) = self.fit_from(hull, start);
             let t2 = sum(&f2, h2);
             if !feet_backwards(&c2) && t2 >= total * self.params.flip_margin {
                 self.flips += 1;
@@ -1716,14 +1723,7 @@ impl Tracker {
             let mut best = count(probe, at);
             while step >= smallest {
                 let mut moved = false;
-                for d in [
-                    DVec3::X,
-                    -DVec3::X,
-                    DVec3::Y,
-                    -DVec3::Y,
-                    DVec3::Z,
-                    -DVec3::Z,
-                ] {
+                for d in AXES {
                     let c = at + d * step;
                     if (c - guess).length() > reach {
                         continue;
