@@ -270,6 +270,57 @@ fn a_fit_beside_the_person_is_relocated_onto_them() {
     panic!("the session ended before the displacement");
 }
 
+/// The torso cylinder, placed on the true pose, explains the most voxels
+/// near the true height: it stops short of the breast, where the neck's
+/// surface (inside the torso's core) begins. Reaching the breast, its best
+/// height is well below the truth, which pulled the whole fitted body low.
+#[test]
+fn the_torso_fits_best_at_its_true_height() {
+    use voxcap::body::{Cylinder, State};
+    let dir = tempfile::tempdir().unwrap();
+    // 120 framesets, for a T-pose long enough to measure the torso (see
+    // the relocation test).
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
+    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let first = walk.first();
+    let mut tracker =
+        voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
+            .expect("the T-pose starts the tracker");
+    let untrimmed = voxcap::track::TrackParams {
+        torso_top_trim: 0.0,
+        ..params.clone()
+    };
+    let mut reaching =
+        voxcap::track::Tracker::new(tracker.profile().clone(), *tracker.state(), untrimmed);
+    let dz: Vec<f64> = (-12..=12).map(|k| k as f64 * 4.0).collect();
+    let best = |rows: &[[f64; 13]]| {
+        let k = (0..rows.len())
+            .max_by(|&a, &b| {
+                rows[a][Cylinder::Torso.index()].total_cmp(&rows[b][Cylinder::Torso.index()])
+            })
+            .unwrap();
+        dz[k]
+    };
+    let (mut trimmed, mut full) = (Vec::new(), Vec::new());
+    for i in (first + 5..first + 120).step_by(15) {
+        let truth = State::from_positions(&walk.truth(i));
+        let hull = walk.carve(i);
+        trimmed.push(best(&tracker.root_profile(hull, &truth, &dz)));
+        full.push(best(&reaching.root_profile(hull, &truth, &dz)));
+    }
+    eprintln!("best torso height offsets, mm: trimmed {trimmed:?}, reaching the breast {full:?}");
+    for (t, f) in trimmed.iter().zip(&full) {
+        assert!(
+            t.abs() <= 12.0,
+            "the trimmed torso fits best {t} mm off the truth"
+        );
+        assert!(
+            *f <= -16.0,
+            "the torso reaching the breast fits best {f} mm off"
+        );
+    }
+}
+
 /// The hull holds the body, so every true bone's axis lies inside its
 /// occupied voxels, while a bone held out into the empty room does not:
 /// the evidence [`TrackParams::axis_outside_weight`] penalises.

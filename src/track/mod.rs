@@ -78,6 +78,12 @@ pub struct TrackParams {
     /// The torso cylinder reaches below the root by this fraction of its
     /// length, over the pelvis (whose voxels would otherwise pull it down).
     pub pelvis_extension: f64,
+    /// And stops this fraction of its length short of the breast joint,
+    /// where the neck begins: the neck's surface lies within the torso's
+    /// core, so a torso reaching the breast loses fit there and settles low
+    /// (the whole body 17 mm low in the rendered walk at 0; the rendered
+    /// neck starts 20 mm below the breast).
+    pub torso_top_trim: f64,
     /// Weight of voxels another limb has explained (limbs fit in turn:
     /// legs, then arms, so a limb cannot take over another's voxels).
     pub claimed_weight: f64,
@@ -169,6 +175,7 @@ impl Default for TrackParams {
             fitness: Fitness::Shell,
             shell_fraction: 0.35,
             pelvis_extension: 0.15,
+            torso_top_trim: 0.04,
             claimed_weight: 0.25,
             recover_fraction: 0.55,
             recover_directions: 400,
@@ -952,7 +959,7 @@ impl Tracker {
             (
                 predicted.get(c.parent()) + delta - d * e,
                 d,
-                l(c.child()) + e,
+                l(c.child()) + e - t.trim(c),
             )
         };
         let root_score = |t: &Self, probes: &[LocalPoints], delta: DVec3| -> f64 {
@@ -1068,7 +1075,7 @@ impl Tracker {
             root,
             pred.dir(Joint::Breast),
             Some(self.state.dir(Joint::Breast)),
-            l(Joint::Breast),
+            l(Joint::Breast) - self.trim(Cylinder::Torso),
             Cylinder::Torso,
             self.extension(Cylinder::Torso),
             None,
@@ -1089,7 +1096,10 @@ impl Tracker {
         let torso_excl = self.torso_section(root, spine, pred.dir(Joint::LHip));
 
         // --- Hips: a rigid pair turning about the spine, to the pelvis's
-        // widest axis, or fitted by the thighs when the pelvis is round.
+        // widest axis, or fitted by the thighs when the pelvis is round. The
+        // slice lies above the hip joints: at their level it cuts the tops
+        // of the thighs too, whose line turns with the stride (the axis of
+        // the CMU dancer's slice there was 10–15° off her hips).
         let reach = (l(Joint::LKnee) * (2.0 * self.params.step_deg * widen).to_radians().sin())
             .max(30.0)
             + 20.0;
@@ -1098,7 +1108,7 @@ impl Tracker {
         let rt = self.profile.radius(Cylinder::Torso);
         if let Some(phi) = self.girdle_twist(
             hull,
-            root + spine * 0.02 * lt,
+            root + spine * 0.08 * lt,
             spine,
             0.06 * lt,
             1.6 * rt,
@@ -1637,7 +1647,9 @@ impl Tracker {
         (a, self.score(start, dir, len, r).0)
     }
 
-    /// Diagnostics: the per-part scores with the whole `state` shifted up by each of `dz`.
+    /// Diagnostics: the per-part scores with the whole `state` shifted up by
+    /// each of `dz`, each part as the root search scores it (the torso with
+    /// its extension below the root and its trim below the breast).
     pub fn root_profile(&mut self, hull: &Hull, state: &State, dz: &[f64]) -> Vec<[f64; 13]> {
         let lengths = self.profile.lengths;
         let p = state.positions(&lengths);
@@ -1657,12 +1669,13 @@ impl Tracker {
                     1,
                 );
                 let d = DVec3::Z * *z;
+                let e = self.extension(c);
                 row[c.index()] = score_on(
                     &probe,
                     &self.params,
-                    p.get(c.parent()) + d,
+                    p.get(c.parent()) + d - state.dir(c.child()) * e,
                     state.dir(c.child()),
-                    lengths.get(c.child()),
+                    lengths.get(c.child()) + e - self.trim(c),
                     self.radius(c),
                 )
                 .0;
@@ -1740,6 +1753,14 @@ impl Tracker {
             }
         }
         at
+    }
+
+    /// How far a cylinder stops short of its child joint, mm.
+    fn trim(&self, c: Cylinder) -> f64 {
+        match c {
+            Cylinder::Torso => self.params.torso_top_trim * self.profile.length(Joint::Breast),
+            _ => 0.0,
+        }
     }
 
     /// How far a cylinder reaches behind its parent joint, mm.
