@@ -125,7 +125,9 @@ struct CamState {
     live: bool,
     latency_us: f64,
     /// The first frames of a generation, held until there are
-    /// [`HOLD_FIRST`] of them to anchor on: (frame, the clock's pulse for it).
+    /// [`HOLD_FIRST`] of them to anchor on (up to [`HOLD_MAX`] while the
+    /// clock model is not trusted): (frame, the clock's pulse for it when
+    /// it came).
     held: Vec<(Frame, i64)>,
     /// Running floor of (arrival − camera timestamp), µs: a frame's transit
     /// above it is how late the host saw it.
@@ -181,8 +183,9 @@ pub const REANCHOR_AT_ONCE: i64 = 4;
 pub const HOLD_FIRST: usize = 3;
 /// While the trigger clock's model is not trusted yet (the first pulses of a
 /// generation), a camera's first frames are held up to this many, so that
-/// its anchor is set on the trusted model: on a loaded machine the start's
-/// rough model put four of sixteen cameras one pulse late for 12 framesets.
+/// its anchor is set on the trusted model (anchored on the first 3 frames,
+/// four of sixteen fake cameras on a slow machine once landed one pulse late
+/// for 12 framesets, until the model, trusted by then, re-anchored them).
 pub const HOLD_MAX: usize = 12;
 /// See [`CamState::lateness`]: 20 µs a frame follows a camera clock
 /// drifting up to 600 ppm from the host's at 30 Hz.
@@ -694,8 +697,6 @@ impl PulseBarrier {
     }
 }
 
-/// The pulse of counter `c0` from frames (counter, clock pulse): the lowest
-/// the frames allow, since lateness only raises a frame's clock pulse.
 /// (counter, pulse) of a camera's held first frames by the clock model as
 /// it is now (better than when each came), each frame's lateness measured
 /// against the quickest transit (arrival − camera timestamp) among them.
@@ -720,6 +721,8 @@ fn held_pulses(latency_us: f64, clock: &ClockView, frames: &[&Frame]) -> Vec<(u6
         .collect()
 }
 
+/// The pulse of counter `c0` from frames (counter, clock pulse): the lowest
+/// the frames allow, since lateness only raises a frame's clock pulse.
 fn anchor_pulse(c0: u64, frames: impl Iterator<Item = (u64, i64)>) -> i64 {
     frames
         .filter(|(c, _)| *c >= c0)
