@@ -125,9 +125,7 @@ struct CamState {
     live: bool,
     latency_us: f64,
     /// The first frames of a generation, held until there are
-    /// [`HOLD_FIRST`] of them to anchor on (up to [`HOLD_MAX`] while the
-    /// clock model is not trusted): (frame, the clock's pulse for it when
-    /// it came).
+    /// [`HOLD_FIRST`] of them to anchor on: (frame, the clock's pulse for it).
     held: Vec<(Frame, i64)>,
     /// Running floor of (arrival − camera timestamp), µs: a frame's transit
     /// above it is how late the host saw it.
@@ -181,12 +179,6 @@ pub const REANCHOR_AT_ONCE: i64 = 4;
 /// counter: the host sees frames late, never early, so the frame whose clock
 /// pulse is lowest (counting back by the counter) is the one on time.
 pub const HOLD_FIRST: usize = 3;
-/// While the trigger clock's model is not trusted yet (the first pulses of a
-/// generation), a camera's first frames are held up to this many, so that
-/// its anchor is set on the trusted model (anchored on the first 3 frames,
-/// four of sixteen fake cameras on a slow machine once landed one pulse late
-/// for 12 framesets, until the model, trusted by then, re-anchored them).
-pub const HOLD_MAX: usize = 12;
 /// See [`CamState::lateness`]: 20 µs a frame follows a camera clock
 /// drifting up to 600 ppm from the host's at 30 Hz.
 const TRANSIT_RISE_US: f64 = 20.0;
@@ -355,10 +347,8 @@ impl PulseBarrier {
             }
         }
         if cam.anchor.is_none() {
-            // The first frames of a generation are held and placed together,
-            // on the trusted clock model when it comes in time.
-            let n = cam.held.len() + 1;
-            if n < HOLD_FIRST || (n < HOLD_MAX && !clock.trusted()) {
+            // The first frames of a generation are held and placed together.
+            if cam.held.len() + 1 < HOLD_FIRST {
                 cam.held.push((f, by_clock));
                 return;
             }
@@ -367,8 +357,12 @@ impl PulseBarrier {
                 .iter()
                 .map(|(h, _)| h.frame_counter)
                 .fold(f.frame_counter, u64::min);
-            let frames: Vec<&Frame> = held.iter().map(|(h, _)| h).chain([&f]).collect();
-            let p0 = anchor_pulse(c0, held_pulses(cam.latency_us, clock, &frames).into_iter());
+            let p0 = anchor_pulse(
+                c0,
+                held.iter()
+                    .map(|(h, p)| (h.frame_counter, *p))
+                    .chain([(f.frame_counter, by_clock)]),
+            );
             cam.anchor = Some((c0, p0));
             for (h, _) in held {
                 let p = p0 + h.frame_counter as i64 - c0 as i64;
@@ -561,32 +555,21 @@ impl PulseBarrier {
             return;
         };
         for ci in 0..self.cams.len() {
-            let held = &self.cams[ci].held;
-            // Overdue when the next frame is late, or the hold has run its
-            // length.
-            let overdue = match (held.first(), held.last()) {
-                (Some((_, first)), Some((_, last))) => now_us.is_none_or(|now| {
-                    let now = now as f64;
-                    now > clock.host_us_of(*last as f64)
-                        + 2.0 * clock.period_us
-                        + self.s.deadline_us
-                        || now
-                            > clock.host_us_of(*first as f64)
-                                + HOLD_MAX as f64 * clock.period_us
-                                + self.s.deadline_us
+            let overdue = match self.cams[ci].held.first() {
+                Some((_, p)) => now_us.is_none_or(|now| {
+                    now as f64
+                        > clock.host_us_of(*p as f64)
+                            + HOLD_FIRST as f64 * clock.period_us
+                            + self.s.deadline_us
                 }),
-                _ => false,
+                None => false,
             };
             if !overdue {
                 continue;
             }
             let held = std::mem::take(&mut self.cams[ci].held);
             let c0 = held.iter().map(|(h, _)| h.frame_counter).min().unwrap_or(0);
-            let frames: Vec<&Frame> = held.iter().map(|(h, _)| h).collect();
-            let p0 = anchor_pulse(
-                c0,
-                held_pulses(self.cams[ci].latency_us, &clock, &frames).into_iter(),
-            );
+            let p0 = anchor_pulse(c0, held.iter().map(|(h, p)| (h.frame_counter, *p)));
             self.cams[ci].anchor = Some((c0, p0));
             for (h, _) in held {
                 let p = p0 + h.frame_counter as i64 - c0 as i64;
@@ -695,30 +678,6 @@ impl PulseBarrier {
     pub fn pending(&self) -> usize {
         self.pending.len()
     }
-}
-
-/// (counter, pulse) of a camera's held first frames by the clock model as
-/// it is now (better than when each came), each frame's lateness measured
-/// against the quickest transit (arrival − camera timestamp) among them.
-fn held_pulses(latency_us: f64, clock: &ClockView, frames: &[&Frame]) -> Vec<(u64, i64)> {
-    let transit = |f: &Frame| {
-        (f.camera_timestamp_us != 0).then_some(f.arrival_us as f64 - f.camera_timestamp_us as f64)
-    };
-    let floor = frames.iter().filter_map(|f| transit(f)).reduce(f64::min);
-    frames
-        .iter()
-        .map(|f| {
-            let late = match (transit(f), floor) {
-                (Some(t), Some(fl)) => t - fl,
-                _ => 0.0,
-            };
-            let exposure = f.arrival_us as f64 - latency_us - late;
-            (
-                f.frame_counter,
-                (clock.pulse_at(exposure) + 0.25).floor() as i64,
-            )
-        })
-        .collect()
 }
 
 /// The pulse of counter `c0` from frames (counter, clock pulse): the lowest

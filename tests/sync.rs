@@ -264,60 +264,6 @@ fn a_late_first_frame_lands_on_its_own_pulse() {
 }
 
 #[test]
-fn anchors_wait_for_a_trusted_clock() {
-    // For its first five pulses the trigger clock has no trusted model yet,
-    // and the start time it has is 0.8 periods early: by it, every frame
-    // (on time, 3 ms after its pulse) looks one pulse later than it is.
-    // Anchored on that rough model, the cameras' frames would all land one
-    // pulse late; held until the model is trusted, each lands on its own.
-    let start = 10_000_000u64;
-    let rough = ClockView {
-        generation: 1,
-        started_us: start - (0.8 * PERIOD) as u64,
-        period_us: PERIOD,
-        fit: None,
-    };
-    let trusted = clock(1, start);
-    let pool = FramePool::new(200, 1);
-    let settings = BarrierSettings {
-        deadline_us: 25_000.0,
-        live_timeout_us: 500_000,
-        latency_us: vec![0.0; 4],
-    };
-    let mut b = PulseBarrier::new(4, settings);
-    let mut out = Vec::new();
-    let mut now = 0;
-    for p in 1..=30u64 {
-        let clk = if p <= 5 { rough } else { trusted };
-        for c in 0..4u16 {
-            let t = start + (p as f64 * PERIOD + 3_000.0) as u64 + 300 * c as u64;
-            now = now.max(t);
-            b.poll(now, &mut out);
-            let ts = 77_000_000 * (c as i64 + 1) + (p as f64 * PERIOD) as i64;
-            b.push(
-                frame_ts(&pool, c, 1000 * c as u64 + p, t, ts),
-                &clk,
-                &mut out,
-            );
-        }
-    }
-    b.poll(now + 1_000_000, &mut out);
-    b.flush(&mut out);
-    assert!(out.len() >= 29, "{} framesets", out.len());
-    for fs in &out {
-        for f in fs.frames.iter().flatten() {
-            assert_eq!(
-                f.frame_counter - 1000 * f.camera as u64,
-                fs.pulse,
-                "camera {}'s frame on the wrong pulse",
-                f.camera
-            );
-        }
-    }
-    assert!(out.iter().all(|fs| fs.complete()), "{:?}", b.stats);
-}
-
-#[test]
 fn restarts_keep_session_pulses_increasing() {
     let pool = FramePool::new(64, 1);
     let settings = BarrierSettings {
