@@ -6,7 +6,12 @@
 //! host time best explains the frame's arrival (less the camera's known
 //! latency): the frame belongs to pulse `floor(x + 1/4)` where `x` is the
 //! fractional pulse at its exposure, so it may arrive up to ¾ of a period
-//! late or ¼ early. After that first frame the camera's own frame counter
+//! late or ¼ early. A camera's first frame after a start is anchored by its
+//! counter instead when the camera delivered a frame before the start gap
+//! (`across_gap`): no pulse fires in the gap, so the counter says how
+//! many pulses came since, however late the host saw the frame; a camera
+//! with no such frame holds its first [`HOLD_FIRST`] frames and takes the
+//! lowest pulse they allow. After that first frame the camera's own frame counter
 //! decides (it is exact; host arrival times are not), checked against the
 //! clock: when a frame comes earlier than its counter allows (the host sees
 //! frames late, never early, so the anchor was late), when they disagree
@@ -133,6 +138,11 @@ struct CamState {
     /// A frame whose exposure timestamp says the camera skipped a trigger,
     /// waiting for the camera's next frame to tell a skip from a stall.
     doubt: Option<Doubt>,
+    /// Counter of the camera's last frame, whatever became of it.
+    last_counter: Option<u64>,
+    /// Counter of the camera's last frame from before this generation's
+    /// start (exposed before the start gap), until the camera is anchored.
+    before_start: Option<u64>,
 }
 
 /// A frame the counter puts on `by_counter` and the clock (and the camera's
@@ -179,6 +189,9 @@ pub const REANCHOR_AT_ONCE: i64 = 4;
 /// counter: the host sees frames late, never early, so the frame whose clock
 /// pulse is lowest (counting back by the counter) is the one on time.
 pub const HOLD_FIRST: usize = 3;
+/// A camera's first frame after the start gap is anchored by its counter
+/// when it came less than this many pulses after the counter's pulse.
+pub const GAP_MAX_LATE: f64 = 4.0;
 /// See [`CamState::lateness`]: 20 µs a frame follows a camera clock
 /// drifting up to 600 ppm from the host's at 30 Hz.
 const TRANSIT_RISE_US: f64 = 20.0;
@@ -230,6 +243,8 @@ impl PulseBarrier {
                 held: Vec::new(),
                 transit_floor: None,
                 doubt: None,
+                last_counter: None,
+                before_start: None,
             })
             .collect();
         PulseBarrier {
@@ -272,6 +287,19 @@ impl PulseBarrier {
             self.stats.stale_frames += c.held.len() as u64 + c.doubt.is_some() as u64;
             c.held.clear();
             c.doubt = None;
+            // Every frame before the gap came from the last generation's pulses.
+            c.before_start = c.last_counter;
+        }
+    }
+
+    /// A frame from before the current start of the pulses: counted, and
+    /// its counter kept to anchor the camera across the start gap.
+    fn stale(&mut self, ci: usize, f: &Frame) {
+        self.stats.stale_frames += 1;
+        let c = &mut self.cams[ci];
+        c.last_counter = Some(f.frame_counter);
+        if c.anchor.is_none() {
+            c.before_start = Some(f.frame_counter);
         }
     }
 
@@ -281,18 +309,19 @@ impl PulseBarrier {
 
     /// Adds a frame; completed framesets are appended to `out` in pulse order.
     pub fn push(&mut self, f: Frame, clock: &ClockView, out: &mut Vec<FrameSet>) {
+        let ci = f.camera as usize;
+        if ci >= self.cams.len() {
+            return;
+        }
         if clock.generation == 0 {
-            self.stats.stale_frames += 1;
+            self.stale(ci, &f);
             return;
         }
         if clock.generation != self.generation {
             self.new_generation(clock, out);
         }
         self.clock = Some(*clock);
-        let ci = f.camera as usize;
-        if ci >= self.cams.len() {
-            return;
-        }
+        self.cams[ci].last_counter = Some(f.frame_counter);
         // With camera timestamps, a frame the host saw late (a scheduling
         // stall) is dated by when it was exposed, not when it arrived.
         let late_us = if f.camera_timestamp_us != 0 {
@@ -301,14 +330,11 @@ impl PulseBarrier {
             0.0
         };
         let exposure = f.arrival_us as f64 - self.cams[ci].latency_us - late_us;
-        if exposure < clock.started_us as f64 {
-            self.stats.stale_frames += 1;
-            return;
-        }
-        let by_clock = (clock.pulse_at(exposure) + 0.25).floor() as i64;
-        if by_clock < 1 {
+        let at = clock.pulse_at(exposure);
+        let by_clock = (at + 0.25).floor() as i64;
+        if exposure < clock.started_us as f64 || by_clock < 1 {
             // Exposed before the first pulse: a trigger from before the start.
-            self.stats.stale_frames += 1;
+            self.stale(ci, &f);
             return;
         }
         let cam = &mut self.cams[ci];
@@ -344,6 +370,18 @@ impl PulseBarrier {
                     camera = ci,
                     "camera delivering again: re-added to framesets"
                 );
+            }
+        }
+        if cam.anchor.is_none() && cam.held.is_empty() {
+            // Across the start gap the counter is exact: the camera's first
+            // frame after its last one from before the gap is pulse 1.
+            if let Some(p) = cam
+                .before_start
+                .take()
+                .and_then(|before| across_gap(before, f.frame_counter, at, by_clock))
+            {
+                tracing::debug!(camera = ci, pulse = p, "anchored across the start gap");
+                cam.anchor = Some((f.frame_counter, p));
             }
         }
         if cam.anchor.is_none() {
@@ -678,6 +716,19 @@ impl PulseBarrier {
     pub fn pending(&self) -> usize {
         self.pending.len()
     }
+}
+
+/// The pulse of a camera's first frame after the start gap, by its counter
+/// `c` against `before`, the counter of its last frame from before the gap:
+/// no pulse fires in the gap, so the counter steps once per pulse from the
+/// start. `None` when the clock rules that out (`at`: the fractional pulse of
+/// the frame's exposure, `by_clock` its pulse by the clock alone): a frame
+/// cannot come before its pulse (beyond the clock's ¼-period margin), and
+/// one more than [`GAP_MAX_LATE`] pulses late is rather a counter that
+/// started over.
+fn across_gap(before: u64, c: u64, at: f64, by_clock: i64) -> Option<i64> {
+    let p = i64::try_from(c.checked_sub(before)?).ok()?;
+    (p >= 1 && p <= by_clock && at - (p as f64) < GAP_MAX_LATE).then_some(p)
 }
 
 /// The pulse of counter `c0` from frames (counter, clock pulse): the lowest

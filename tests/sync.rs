@@ -263,6 +263,117 @@ fn a_late_first_frame_lands_on_its_own_pulse() {
     );
 }
 
+/// Lateness (in periods) of camera `c`'s frame of pulse `p` after a start:
+/// as the 16 fake GigE cameras at 648×490 were seen on a loaded 2-core
+/// machine, where the first frames came 0.4–1.8 periods after their pulse
+/// and the later ones 0.2–0.75.
+fn start_lateness(p: u64, c: u16) -> f64 {
+    let spread = (c as u64 * 7 + p * 3) % 10;
+    match p {
+        1 => 0.8 + 0.1 * spread as f64,
+        2 | 3 => 0.78 + 0.01 * spread as f64,
+        _ => 0.2 + 0.05 * spread as f64,
+    }
+}
+
+#[test]
+fn first_frames_a_period_late_are_anchored_across_the_start_gap() {
+    // 16 cameras each delivered one frame before the start (a priming
+    // trigger, or the triggerbox's own pulses before `S0`), then nothing in
+    // the start gap. After `S1` the first three frames of every camera came
+    // later than ¾ of a period, so the clock alone puts each of them one
+    // pulse late; the counters across the gap put them right. Camera 5's
+    // frame of pulse 1 was lost (its counter still stepped). Then the
+    // triggerbox restarts, and the cameras' counters run on.
+    let pool = FramePool::new(16 * 80, 1);
+    let mut b = PulseBarrier::new(
+        16,
+        BarrierSettings {
+            deadline_us: 120_000.0,
+            // The restart comes back before the cameras count as silent.
+            live_timeout_us: 1_000_000,
+            latency_us: vec![0.0; 16],
+        },
+    );
+    let mut out = Vec::new();
+    let before = ClockView::default();
+    let s1 = 10_000_000u64;
+    // Pulses 1..=30 end 1.03 s after S1; the restart's gap is half a second.
+    let s2 = s1 + 1_500_000;
+    // (camera, counter, arrival, generation start, pulse of that generation).
+    let mut ev: Vec<(u16, u64, u64, u64, u64)> = Vec::new();
+    for c in 0..16u16 {
+        let counter0 = 65_000 + 900 * c as u64;
+        for (gen_start, pulses, counter_at_start) in [(s1, 30, counter0), (s2, 20, counter0 + 30)] {
+            for p in 1..=pulses {
+                if c == 5 && p == 1 && gen_start == s1 {
+                    continue;
+                }
+                let t = gen_start as f64 + (p as f64 + start_lateness(p, c)) * PERIOD;
+                ev.push((c, counter_at_start + p, t as u64, gen_start, p));
+            }
+        }
+    }
+    ev.sort_by_key(|e| e.2);
+    for c in 0..16u16 {
+        // The frame before the gap.
+        let f = frame(&pool, c, 65_000 + 900 * c as u64, s1 - 400_000);
+        b.push(f, &before, &mut out);
+    }
+    assert!(out.is_empty());
+    for &(c, counter, t, gen_start, _) in &ev {
+        b.poll(t, &mut out);
+        let generation = if gen_start == s1 { 1 } else { 2 };
+        b.push(
+            frame(&pool, c, counter, t),
+            &rough_clock(generation, gen_start),
+            &mut out,
+        );
+    }
+    b.poll(s2 + 2_000_000, &mut out);
+    b.flush(&mut out);
+    // Generation 2 starts 1.5 s (45 periods) after generation 1.
+    let session = |gen_start: u64, p: u64| if gen_start == s1 { p } else { 45 + p };
+    assert_eq!(out.len(), 50);
+    for fs in &out {
+        let missing: Vec<usize> = (0..16).filter(|&i| fs.frames[i].is_none()).collect();
+        let want: Vec<usize> = if fs.pulse == 1 { vec![5] } else { vec![] };
+        assert_eq!(missing, want, "pulse {}", fs.pulse);
+        for f in fs.frames.iter().flatten() {
+            let e = ev
+                .iter()
+                .find(|e| e.0 == f.camera && e.1 == f.frame_counter)
+                .unwrap();
+            assert_eq!(
+                session(e.3, e.4),
+                fs.pulse,
+                "camera {} frame {} on the wrong pulse",
+                f.camera,
+                f.frame_counter
+            );
+        }
+    }
+    assert_eq!(
+        (
+            b.stats.late_frames,
+            b.stats.duplicate_frames,
+            b.stats.resyncs,
+            b.stats.stale_frames
+        ),
+        (0, 0, 0, 16)
+    );
+}
+
+/// The clock model before it has samples: the start, then the nominal period.
+fn rough_clock(generation: u64, started_us: u64) -> ClockView {
+    ClockView {
+        generation,
+        started_us,
+        period_us: PERIOD,
+        fit: None,
+    }
+}
+
 #[test]
 fn restarts_keep_session_pulses_increasing() {
     let pool = FramePool::new(64, 1);

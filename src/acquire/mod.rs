@@ -267,6 +267,8 @@ pub fn spawn(
                     c2.connected.store(true, Ordering::Relaxed);
                     if failure_logged {
                         tracing::info!(camera = %id2, "camera back");
+                    } else {
+                        tracing::info!(camera = %id2, "camera open and acquiring");
                     }
                     failure_logged = false;
                     backoff = Duration::from_millis(100);
