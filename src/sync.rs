@@ -321,7 +321,6 @@ impl PulseBarrier {
             self.new_generation(clock, out);
         }
         self.clock = Some(*clock);
-        self.cams[ci].last_counter = Some(f.frame_counter);
         // With camera timestamps, a frame the host saw late (a scheduling
         // stall) is dated by when it was exposed, not when it arrived.
         let late_us = if f.camera_timestamp_us != 0 {
@@ -338,6 +337,7 @@ impl PulseBarrier {
             return;
         }
         let cam = &mut self.cams[ci];
+        cam.last_counter = Some(f.frame_counter);
         cam.last_arrival_us = f.arrival_us;
         if !cam.live && cam.settling.is_none() {
             // Whatever happened while it was silent (a reboot, a reopen), its
