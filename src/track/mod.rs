@@ -126,6 +126,11 @@ pub struct TrackParams {
     pub relocate_mm: f64,
     /// Largest axial twist of the shoulders against the hips, degrees.
     pub max_torso_twist_deg: f64,
+    /// A turn of the shoulders larger than this (degrees per frameset) read
+    /// from the chest's slice is checked against the upper arms: the slice's
+    /// turn, half of it or none, whichever the arms turned with the girdle
+    /// fill best. Infinity trusts the slice.
+    pub shoulder_check_deg: f64,
     /// Largest root displacement a prediction may propose per frameset, mm.
     pub max_root_step_mm: f64,
     /// Largest turn of a bone a prediction may propose per frameset, degrees.
@@ -182,6 +187,7 @@ impl Default for TrackParams {
             chain_recover_fraction: 0.35,
             chain_drop_fraction: 0.4,
             max_torso_twist_deg: 50.0,
+            shoulder_check_deg: 8.0,
             shoulder_shift_deg: vec![12.0, 24.0],
             shifted_start_margin: 1.3,
             max_elbow_flex_deg: 135.0,
@@ -1310,8 +1316,41 @@ impl Tracker {
         let head_fitness = head_score(self, hd);
 
         // --- Shoulders: a rigid pair about the spine, to the chest's widest
-        // axis, or fitted by the upper arms when the chest is round.
-        if let Some(phi) = self.girdle_twist(
+        // axis, or fitted by the upper arms when the chest is round. A large
+        // turn the slice proposes is checked against the upper arms: arms
+        // near the chest (a forearm folded across it, an elbow at its side)
+        // swing the slice's axis without the chest turning.
+        let arm_r = self.radius(Cylinder::LUpperArm);
+        let gather_arms = |t: &mut Self, extra: f64| {
+            t.gather(
+                hull,
+                bp + pred.dir(Joint::LShoulder) * l(Joint::LShoulder),
+                bp + pred.dir(Joint::RShoulder) * l(Joint::RShoulder),
+                arm_r + l(Joint::LElbow),
+                l(Joint::LElbow) * 0.5 + 40.0 * widen + extra,
+                torso_excl,
+            );
+        };
+        // The upper arms' eq 8 count with the girdle turned by `phi`, the
+        // arms hanging as predicted or (`turn_arms`) turned with it.
+        let arms_score = |t: &Self, phi: f64, turn_arms: bool| -> f64 {
+            let q = DQuat::from_axis_angle(spine, phi);
+            let mut sc = 0.0;
+            for (sh, el) in [
+                (Joint::LShoulder, Joint::LElbow),
+                (Joint::RShoulder, Joint::RElbow),
+            ] {
+                let p = bp + q * pred.dir(sh) * l(sh);
+                let d = if turn_arms {
+                    q * pred.dir(el)
+                } else {
+                    pred.dir(el)
+                };
+                sc += t.score(p, d, l(el), arm_r).0;
+            }
+            sc
+        };
+        let phi = match self.girdle_twist(
             hull,
             bp - spine * 0.15 * lt,
             spine,
@@ -1319,41 +1358,33 @@ impl Tracker {
             1.6 * rt,
             pred.dir(Joint::LShoulder),
         ) {
-            let q = DQuat::from_axis_angle(spine, phi);
-            s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
-            s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
-        } else {
-            let arm_r = self.radius(Cylinder::LUpperArm);
-            let reach = l(Joint::LElbow) * 0.5 + 40.0 * widen;
-            self.gather(
-                hull,
-                bp + pred.dir(Joint::LShoulder) * l(Joint::LShoulder),
-                bp + pred.dir(Joint::RShoulder) * l(Joint::RShoulder),
-                arm_r + l(Joint::LElbow),
-                reach,
-                torso_excl,
-            );
-            let twist_score = |t: &Self, phi: f64| -> f64 {
-                let q = DQuat::from_axis_angle(spine, phi);
-                let mut sc = 0.0;
-                for (sh, el) in [
-                    (Joint::LShoulder, Joint::LElbow),
-                    (Joint::RShoulder, Joint::RElbow),
-                ] {
-                    let p = bp + q * pred.dir(sh) * l(sh);
-                    sc += t.score(p, pred.dir(el), l(el), arm_r).0;
+            Some(phi) if phi.abs() > self.params.shoulder_check_deg.to_radians() => {
+                // The slice's turn, half of it, or none: the one the upper
+                // arms, turned with the girdle, fill best (ties keep the
+                // slice's).
+                gather_arms(self, phi.abs() * l(Joint::LShoulder));
+                let mut best = (f64::MIN, phi);
+                for c in [phi, 0.5 * phi, 0.0] {
+                    let v = arms_score(self, c, true);
+                    if v > best.0 {
+                        best = (v, c);
+                    }
                 }
-                sc - 0.01 * phi.to_degrees().powi(2)
-            };
-            let phi = search_1d(
-                |phi| twist_score(self, phi),
-                (4.0 * widen).to_radians(),
-                0.5f64.to_radians(),
-            );
-            let q = DQuat::from_axis_angle(spine, phi);
-            s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
-            s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
-        }
+                best.1
+            }
+            Some(phi) => phi,
+            None => {
+                gather_arms(self, 0.0);
+                search_1d(
+                    |phi| arms_score(self, phi, false) - 0.01 * phi.to_degrees().powi(2),
+                    (4.0 * widen).to_radians(),
+                    0.5f64.to_radians(),
+                )
+            }
+        };
+        let q = DQuat::from_axis_angle(spine, phi);
+        s.set_dir(Joint::LShoulder, q * pred.dir(Joint::LShoulder));
+        s.set_dir(Joint::RShoulder, q * pred.dir(Joint::RShoulder));
         // The chest twists at most `max_torso_twist_deg` against the pelvis
         // (the spine's axial rotation): the shoulder line, whose slice is
         // symmetric, cannot flip left for right while the hips face on.
