@@ -1359,18 +1359,8 @@ impl Tracker {
             pred.dir(Joint::LShoulder),
         ) {
             Some(phi) if phi.abs() > self.params.shoulder_check_deg.to_radians() => {
-                // The slice's turn, half of it, or none: the one the upper
-                // arms, turned with the girdle, fill best (ties keep the
-                // slice's).
                 gather_arms(self, phi.abs() * l(Joint::LShoulder));
-                let mut best = (f64::MIN, phi);
-                for c in [phi, 0.5 * phi, 0.0] {
-                    let v = arms_score(self, c, true);
-                    if v > best.0 {
-                        best = (v, c);
-                    }
-                }
-                best.1
+                checked_turn(phi, |c| arms_score(self, c, true))
             }
             Some(phi) => phi,
             None => {
@@ -2122,6 +2112,19 @@ fn best_chain_in(
     (u, f)
 }
 
+/// Of a girdle's measured turn `phi`, half of it and none, the one `score`
+/// rates highest; ties keep the larger turn (the measurement's).
+fn checked_turn(phi: f64, mut score: impl FnMut(f64) -> f64) -> f64 {
+    let mut best = (f64::MIN, phi);
+    for c in [phi, 0.5 * phi, 0.0] {
+        let v = score(c);
+        if v > best.0 {
+            best = (v, c);
+        }
+    }
+    best.1
+}
+
 /// The signed angle about `axis` from `a` to `b`, both projected onto the
 /// plane perpendicular to `axis`, radians.
 fn twist_about(axis: DVec3, a: DVec3, b: DVec3) -> f64 {
@@ -2216,4 +2219,30 @@ fn search_sphere_dir(f: impl Fn(DVec3) -> f64, pred: DVec3, step0: f64, min_step
         }
     }
     tilt(pred, e1, e2, best.0, best.1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::checked_turn;
+
+    #[test]
+    fn a_checked_turn_is_the_candidate_the_arms_fill_best() {
+        let phi = 20f64.to_radians();
+        // Arms filling best where the girdle did not turn.
+        assert_eq!(checked_turn(phi, |c| -c.abs()), 0.0);
+        // Best at half the turn.
+        let half = checked_turn(phi, |c| -(c - 0.5 * phi).abs());
+        assert!((half - 0.5 * phi).abs() < 1e-12);
+        // Best at the measured turn, for either sign.
+        assert_eq!(checked_turn(-phi, |c| c.abs()), -phi);
+        // Evidence that cannot tell them apart keeps the measurement.
+        assert_eq!(checked_turn(phi, |_| 7.0), phi);
+        // The three candidates are scored once each.
+        let mut seen = Vec::new();
+        checked_turn(phi, |c| {
+            seen.push(c);
+            0.0
+        });
+        assert_eq!(seen, vec![phi, 0.5 * phi, 0.0]);
+    }
 }
