@@ -61,6 +61,10 @@ fn tpose_is_measured_within_centimetres() {
         for (j, e) in &errs {
             eprintln!("  {:<11} {e:6.1}", j.name());
         }
-        assert!(mean < 20.0, "{motion}: mean T-pose error {mean:.1} mm");
+        assert!(mean < 12.0, "{motion}: mean T-pose error {mean:.1} mm");
+        // The hips' height comes from where the lower body narrows to the
+        // waist; the widest bin alone put the walk's root 53 mm low.
+        let root = errs.iter().find(|e| e.0 == Joint::Root).unwrap().1;
+        assert!(root < 15.0, "{motion}: root {root:.1} mm off");
     }
 }

@@ -3,10 +3,11 @@
 //!
 //! In a T-pose the arms form the widest horizontal band of the body, so they
 //! give the height of the shoulders, the left–right axis and the hands; the
-//! feet, which point forward, fix which way the person faces; the gap between
-//! the legs gives the crotch and from it the hips. Positions along straight
-//! limbs (elbows, knees) cannot be seen in a T-pose: they come from
-//! anthropometric proportions (Drillis & Contini) of the measured segments.
+//! feet, which point forward, fix which way the person faces; the lower
+//! body's width, which falls to the waist's above the hip joints, gives the
+//! height of the hips. Positions along straight limbs (elbows, knees) cannot
+//! be seen in a T-pose: they come from anthropometric proportions (Drillis &
+//! Contini) of the measured segments.
 //! Radii are the median distance of each segment's surface voxels from its axis.
 
 use super::fitness::LocalPoints;
@@ -162,7 +163,14 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
             "no lower body between 0.38 and 0.62 of the stature".into(),
         ));
     }
-    // Smooth over three bins, take the widest.
+    // Smooth over three bins. The width is nearly flat from the thighs up
+    // to the hips (within 20 mm over 250 mm on the synthetic bodies), so its
+    // peak wanders with noise (the widest bin put the hips 53 mm low in one
+    // rendering of the walk); the fall above it to the waist is sharp. The
+    // hip joints sit 0.033 of the stature below the height where the width
+    // has fallen half way from the hips' to the waist's (50–57 mm above the
+    // true hips on both synthetic bodies); the widest bin when there is no
+    // waist to fall to.
     let smooth: Vec<(f64, f64)> = (1..widths.len() - 1)
         .map(|i| {
             (
@@ -171,11 +179,27 @@ pub fn fit_tpose(hull: &Hull, voxel_mm: f64) -> Result<TPoseFit, InitError> {
             )
         })
         .collect();
-    let hip_z = smooth
+    let (widest, w_hips) =
+        smooth.iter().enumerate().fold(
+            (0, f64::MIN),
+            |a, (i, b)| if b.1 > a.1 { (i, b.1) } else { a },
+        );
+    let w_waist = smooth[widest..]
         .iter()
-        .cloned()
-        .fold((0.0, f64::MIN), |a, b| if b.1 > a.1 { b } else { a })
-        .0;
+        .map(|b| b.1)
+        .fold(f64::MAX, f64::min);
+    let half = (w_hips + w_waist) / 2.0;
+    let hip_z = if w_hips - w_waist < 10.0 {
+        smooth[widest].0
+    } else {
+        smooth[widest..]
+            .windows(2)
+            .find(|w| w[1].1 <= half)
+            .map_or(smooth[widest].0, |w| {
+                let t = (w[0].1 - half) / (w[0].1 - w[1].1).max(1e-9);
+                w[0].0 + (w[1].0 - w[0].0) * t - 0.033 * h
+            })
+    };
     let crotch = hip_z - 0.05 * h;
     // Leg centre lines below the crotch.
     let leg_centre = |sign: f64, lo: f64, hi: f64| -> DVec3 {

@@ -118,6 +118,14 @@ pub struct TrackParams {
     pub torso_pierce_fraction: f64,
     /// Largest elbow flexion, degrees (the forearm folding onto the upper arm).
     pub max_elbow_flex_deg: f64,
+    /// How hard the joints' flexion limits hold (the hip's 125°, the knee's
+    /// 155°, the elbow's `max_elbow_flex_deg`, the neck's and the head's
+    /// leans): a candidate bent past its limit loses this fraction of its
+    /// fit per unit of cosine beyond it. At 40 a knee 1° past its limit
+    /// loses 29 % of its fit and an elbow 1° past 135° 49 %: the limits are
+    /// all but hard. At 5 (4–6 % a degree) a shank folded up onto its thigh
+    /// in lab8's fat hull and stayed there for 25 framesets.
+    pub joint_limit_weight: f64,
     /// A fit is tried again from the middle of the hull (see
     /// [`Tracker::track`]) when its fitness is under this fraction of the
     /// recent median, or its root this far (mm) from the hull's horizontal
@@ -191,6 +199,7 @@ impl Default for TrackParams {
             shoulder_shift_deg: vec![12.0, 24.0],
             shifted_start_margin: 1.3,
             max_elbow_flex_deg: 135.0,
+            joint_limit_weight: 40.0,
             axis_outside_weight: 1.0,
             torso_pierce_weight: 1.0,
             torso_pierce_fraction: 0.75,
@@ -909,6 +918,7 @@ impl Tracker {
         let predicted = pred.positions(&lengths);
         let mut s = pred;
         let tol = self.params.tolerance_mm;
+        let lw = self.params.joint_limit_weight;
         let saved_widen = self.widen;
         self.widen *= scale;
         self.claims.clear();
@@ -1190,7 +1200,7 @@ impl Tracker {
                 } else {
                     0.0
                 };
-                ext + flex_limit(-spine, th, 125.0)
+                ext + flex_limit(-spine, th, 125.0, lw)
             };
             let (d, f) = self.search_limb(
                 hull,
@@ -1210,7 +1220,7 @@ impl Tracker {
             let knee_limit = move |sh: DVec3| {
                 let fwd = (sh - thigh).dot(pelvis_fwd);
                 let forward = if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 };
-                forward + flex_limit(thigh, sh, 155.0)
+                forward + flex_limit(thigh, sh, 155.0, lw)
             };
             let (d, f) = self.search_limb(
                 hull,
@@ -1227,7 +1237,8 @@ impl Tracker {
             if self.collapsed(ct) || self.collapsed(cs) {
                 let knee_pair = |th: DVec3, sh: DVec3| {
                     let fwd = (sh - th).dot(pelvis_fwd);
-                    (if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 }) + flex_limit(th, sh, 155.0)
+                    (if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 })
+                        + flex_limit(th, sh, 155.0, lw)
                 };
                 if let Some((_, u, w)) = self.recover_chain(
                     hull,
@@ -1276,7 +1287,7 @@ impl Tracker {
         let bp = pos.get(Joint::Breast);
         // The neck leans at most `max_neck_lean_deg` from the spine.
         let max_neck = self.params.max_neck_lean_deg;
-        let neck_limit = move |n: DVec3| flex_limit(spine, n, max_neck);
+        let neck_limit = move |n: DVec3| flex_limit(spine, n, max_neck, lw);
         let (d, f) = self.search_limb(
             hull,
             bp,
@@ -1307,7 +1318,7 @@ impl Tracker {
         let max_tilt = self.params.max_head_tilt_deg;
         let head_ref = (head_score(self, pred.dir(Joint::Head)) as f64).max(1.0);
         let hd = search_sphere_dir(
-            |d| head_score(self, d) as f64 - head_ref * flex_limit(neck_dir, d, max_tilt),
+            |d| head_score(self, d) as f64 - head_ref * flex_limit(neck_dir, d, max_tilt, lw),
             pred.dir(Joint::Head),
             (self.params.step_deg * 2.0 * widen).to_radians(),
             self.params.min_step_deg.to_radians(),
@@ -1420,7 +1431,7 @@ impl Tracker {
             let upper = d;
             // An elbow flexes at most `max_elbow_flex_deg` (a forearm cannot fold onto its upper arm).
             let max_elbow = self.params.max_elbow_flex_deg;
-            let elbow_limit = move |fa: DVec3| flex_limit(upper, fa, max_elbow);
+            let elbow_limit = move |fa: DVec3| flex_limit(upper, fa, max_elbow, lw);
             let (d, f) = self.search_limb(
                 hull,
                 ep,
@@ -1434,7 +1445,7 @@ impl Tracker {
             s.set_dir(ha, d);
             fitness[cf.index()] = f;
             if self.collapsed(cu) || self.collapsed(cf) {
-                let elbow_pair = |up: DVec3, fa: DVec3| flex_limit(up, fa, max_elbow);
+                let elbow_pair = |up: DVec3, fa: DVec3| flex_limit(up, fa, max_elbow, lw);
                 // The shoulder itself may be off (a chest twisted or
                 // leaning more than the torso fit says): the chain is also
                 // sought from the shoulder moved along the girdle's sphere.
@@ -2134,11 +2145,11 @@ fn twist_about(axis: DVec3, a: DVec3, b: DVec3) -> f64 {
 }
 
 /// Penalty (a fraction of the fit) for bending `child` more than `max_deg`
-/// away from `parent`'s direction.
-fn flex_limit(parent: DVec3, child: DVec3, max_deg: f64) -> f64 {
+/// away from `parent`'s direction: `weight` per unit of cosine beyond it.
+fn flex_limit(parent: DVec3, child: DVec3, max_deg: f64, weight: f64) -> f64 {
     let c = parent.dot(child);
     let lim = max_deg.to_radians().cos();
-    if c < lim { 5.0 * (lim - c) } else { 0.0 }
+    if c < lim { weight * (lim - c) } else { 0.0 }
 }
 
 /// The feet of `s` point backwards from its pelvis (on average).
@@ -2223,7 +2234,30 @@ fn search_sphere_dir(f: impl Fn(DVec3) -> f64, pred: DVec3, step0: f64, min_step
 
 #[cfg(test)]
 mod tests {
-    use super::checked_turn;
+    use super::{checked_turn, flex_limit};
+    use glam::DVec3;
+
+    #[test]
+    fn a_joint_bent_past_its_limit_pays_the_weight_per_unit_of_cosine() {
+        let thigh = DVec3::new(0.0, 0.0, -1.0);
+        let at = |deg: f64| {
+            let a = deg.to_radians();
+            // A shank bent `deg` from the thigh's direction, backwards.
+            DVec3::new(-a.sin(), 0.0, -a.cos())
+        };
+        // Within the knee's 155°: free, whatever the weight.
+        assert_eq!(flex_limit(thigh, at(0.0), 155.0, 40.0), 0.0);
+        assert_eq!(flex_limit(thigh, at(154.0), 155.0, 40.0), 0.0);
+        // Folded flat onto the thigh: 1 − cos 25° of cosine past the limit.
+        let folded = flex_limit(thigh, at(180.0), 155.0, 40.0);
+        let beyond = 155f64.to_radians().cos() + 1.0;
+        assert!((folded - 40.0 * beyond).abs() < 1e-9, "{folded}");
+        // 1° past the limit costs 29 % of the fit at 40, 3.6 % at 5.
+        let one = flex_limit(thigh, at(156.0), 155.0, 40.0);
+        assert!((one - 0.2895).abs() < 0.01, "{one}");
+        let soft = flex_limit(thigh, at(156.0), 155.0, 5.0);
+        assert!((soft * 8.0 - one).abs() < 1e-9);
+    }
 
     #[test]
     fn a_checked_turn_is_the_candidate_the_arms_fill_best() {
