@@ -21,7 +21,12 @@
 //! frame keeps its counter's pulse), or when the two disagree by the same
 //! amount on [`RESYNC_AFTER`] frames in a row, the camera is re-anchored on
 //! the clock and the resync counted; a single frame the host
-//! saw late keeps its counter's pulse. A camera that comes back after going
+//! saw late keeps its counter's pulse. A camera whose counter puts
+//! [`RESYNC_AFTER`] frames in a row on framesets already sent, while the
+//! clock puts them later, is re-anchored on the clock even before the clock
+//! is fitted (its anchor was early: in one CI run four of eight virtual
+//! cameras had their frames dropped for all 81 framesets of the first
+//! start, until the link's stall made them settle afresh). A camera that comes back after going
 //! silent (or whose counter jumps far from the clock) *settles* first: it
 //! rejoins framesets once [`RESYNC_AFTER`] frames in a row agree with one
 //! anchor, and the frames before that are dropped and counted. A frameset goes out as soon as every live camera has
@@ -122,6 +127,9 @@ struct CamState {
     /// Consecutive frames on which the clock put the frame `.0` pulses away
     /// from the counter's pulse (`.1` frames in a row).
     disagreement: (i64, u32),
+    /// Consecutive frames whose counter put them on a frameset already sent
+    /// while the clock put them later.
+    late_run: u32,
     /// Settling on a new anchor: frames in a row that agreed so far.
     settling: Option<u32>,
     /// (counter, camera timestamp µs, pulse) of the last frame placed.
@@ -235,6 +243,7 @@ impl PulseBarrier {
             .map(|i| CamState {
                 anchor: None,
                 disagreement: (0, 0),
+                late_run: 0,
                 settling: None,
                 last_placed: None,
                 last_arrival_us: 0,
@@ -283,6 +292,7 @@ impl PulseBarrier {
             c.anchor = None;
             c.settling = None;
             c.disagreement = (0, 0);
+            c.late_run = 0;
             c.last_placed = None;
             self.stats.stale_frames += c.held.len() as u64 + c.doubt.is_some() as u64;
             c.held.clear();
@@ -429,6 +439,7 @@ impl PulseBarrier {
             }
             self.resolve_doubt(ci, skipped, clock, out);
         }
+        let last_sent = self.last_sent;
         let cam = &mut self.cams[ci];
         let pulse = match cam.anchor {
             None => {
@@ -450,7 +461,23 @@ impl PulseBarrier {
                     }
                     _ => false,
                 };
-                let reanchor = if off == 0 || !clock.trusted() {
+                // Frames the counter puts on framesets already sent, frame
+                // after frame, while the clock puts them later: the anchor
+                // is early (its first frames were placed by a clock not yet
+                // fitted). Without this the camera would miss every
+                // frameset until it fell silent; the clock need not be
+                // trusted for it, only later than the counter.
+                cam.late_run = if off > 0 && by_counter <= last_sent {
+                    cam.late_run + 1
+                } else {
+                    0
+                };
+                let reanchor = if cam.late_run >= RESYNC_AFTER {
+                    cam.late_run = 0;
+                    Some(
+                        "frames late for their framesets while the clock places them later: re-anchored",
+                    )
+                } else if off == 0 || !clock.trusted() {
                     cam.disagreement = (0, 0);
                     None
                 } else if off < 0 {

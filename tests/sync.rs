@@ -508,3 +508,48 @@ fn free_run_grouping_matches_caliscope_sync_index() {
     assert_eq!(members, rows.len(), "every frame grouped once");
     assert_eq!(mixed, 0, "groups that mix sync indices");
 }
+
+#[test]
+fn a_camera_anchored_early_by_an_unfitted_clock_is_re_anchored_by_its_late_frames() {
+    // Two cameras, the clock not yet fitted (no residuals: its disagreement
+    // with a counter is not trusted). Camera 1 missed three triggers among
+    // its first held frames, so the lowest pulse they allow anchors it
+    // three pulses early: every later frame its counter places lands on a
+    // frameset already sent. Three such frames in a row re-anchor it on
+    // the clock, and it delivers to every frameset after that.
+    let start = 10_000_000u64;
+    let mut ev: Vec<Event> = Vec::new();
+    for p in 1..=40u64 {
+        ev.push((0, 1_000 + p, start + (p as f64 * PERIOD) as u64 + 3_000, p));
+        // Camera 1: pulses 2, 6, 7, 8, ... with counters 10, 11, 12, 13, ...
+        if p == 2 || p >= 6 {
+            let counter = if p == 2 { 10 } else { 11 + (p - 6) };
+            ev.push((1, counter, start + (p as f64 * PERIOD) as u64 + 5_000, p));
+        }
+    }
+    ev.sort_by_key(|e| e.2);
+    let (out, b) = run(&ev, 2, rough_clock(1, start));
+    assert_eq!(out.len(), 40);
+    // Its held frames went three pulses early (dropped or misplaced), and
+    // so did its frames until the third late one re-anchored it.
+    let from = 12;
+    for fs in &out[from..] {
+        let f = fs.frames[1]
+            .as_ref()
+            .expect("camera 1 delivers after the re-anchor");
+        let truth = ev
+            .iter()
+            .find(|e| e.0 == 1 && e.1 == f.frame_counter)
+            .unwrap()
+            .3;
+        assert_eq!(
+            truth, fs.pulse,
+            "camera 1 frame {} on the wrong pulse",
+            f.frame_counter
+        );
+    }
+    // Missing: the four pulses it never saw (1, 3, 4, 5) and two more while
+    // it was anchored early.
+    assert_eq!(b.stats.missing[1], 6, "{:?}", b.stats);
+    assert_eq!(b.stats.resyncs, 1, "{:?}", b.stats);
+}
