@@ -1217,11 +1217,12 @@ impl Tracker {
             let kp = hp + d * l(knee);
             let thigh = d;
             // A knee bends backwards only, and at most 155° (penalties relative to the fit).
-            let knee_limit = move |sh: DVec3| {
-                let fwd = (sh - thigh).dot(pelvis_fwd);
+            let knee_pair = move |th: DVec3, sh: DVec3| {
+                let fwd = (sh - th).dot(pelvis_fwd);
                 let forward = if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 };
-                forward + flex_limit(thigh, sh, 155.0, lw)
+                forward + flex_limit(th, sh, 155.0, lw)
             };
+            let knee_limit = move |sh: DVec3| knee_pair(thigh, sh);
             let (d, f) = self.search_limb(
                 hull,
                 kp,
@@ -1234,13 +1235,8 @@ impl Tracker {
             );
             s.set_dir(ankle, d);
             fitness[cs.index()] = f;
-            if self.collapsed(ct) || self.collapsed(cs) {
-                let knee_pair = |th: DVec3, sh: DVec3| {
-                    let fwd = (sh - th).dot(pelvis_fwd);
-                    (if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 })
-                        + flex_limit(th, sh, 155.0, lw)
-                };
-                if let Some((_, u, w)) = self.recover_chain(
+            if (self.collapsed(ct) || self.collapsed(cs))
+                && let Some((_, u, w)) = self.recover_chain(
                     hull,
                     &[hp],
                     (thigh, d),
@@ -1248,11 +1244,11 @@ impl Tracker {
                     torso_excl,
                     &hip_limit,
                     &knee_pair,
-                ) {
-                    self.chain_recoveries += 1;
-                    s.set_dir(knee, u);
-                    s.set_dir(ankle, w);
-                }
+                )
+            {
+                self.chain_recoveries += 1;
+                s.set_dir(knee, u);
+                s.set_dir(ankle, w);
             }
             let kp = hp + s.dir(knee) * l(knee);
             let d = s.dir(ankle);
