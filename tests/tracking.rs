@@ -208,6 +208,25 @@ impl CarvedWalk {
         (cfg, walk)
     }
 
+    /// [`Self::render`], and a tracker started on the first frameset (the
+    /// T-pose) with the embedded config's settings.
+    fn tracked(
+        dir: &Path,
+        frames: usize,
+    ) -> (
+        voxcap::track::TrackParams,
+        CarvedWalk,
+        voxcap::track::Tracker,
+    ) {
+        let (cfg, mut walk) = Self::render(dir, frames);
+        let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+        let first = walk.first();
+        let tracker =
+            voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
+                .expect("the T-pose starts the tracker");
+        (params, walk, tracker)
+    }
+
     /// The first frameset after the empty room.
     fn first(&self) -> usize {
         self.reader.manifest().background_framesets as usize
@@ -280,12 +299,8 @@ fn the_torso_fits_best_at_its_true_height() {
     let dir = tempfile::tempdir().unwrap();
     // 120 framesets, for a T-pose long enough to measure the torso (see
     // the relocation test).
-    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
-    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let (params, mut walk, mut tracker) = CarvedWalk::tracked(dir.path(), 120);
     let first = walk.first();
-    let mut tracker =
-        voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
-            .expect("the T-pose starts the tracker");
     let untrimmed = voxcap::track::TrackParams {
         torso_top_trim: 0.0,
         ..params.clone()
@@ -368,6 +383,130 @@ fn true_bone_axes_lie_inside_the_hull() {
             "weight 0 is off"
         );
     }
+}
+
+/// The true head's ball lies inside the hull's occupied voxels, while a
+/// head where a neck folded 80° from the spine would put it (forward off
+/// the chest, or sideways onto a shoulder) lies largely outside: the
+/// evidence [`TrackParams::neck_head_solid_weight`] penalises.
+///
+/// [`TrackParams::neck_head_solid_weight`]: voxcap::track::TrackParams::neck_head_solid_weight
+#[test]
+fn the_true_head_is_solid_and_a_folded_necks_head_is_not() {
+    use voxcap::track::ball_outside;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let (_, mut walk) = CarvedWalk::render(dir.path(), 40);
+    let first = walk.first();
+    for i in [first + 5, first + 20, first + 38] {
+        let joints = walk.truth(i);
+        let hull = walk.carve(i);
+        let head = joints.get(Joint::Head);
+        // The rendered head is an ellipsoid of semi-axes 78, 96 and 112 mm;
+        // the T-pose measures its ball at about 100 mm.
+        let r = 100.0;
+        let inside = ball_outside(hull, 1.0, head, r);
+        assert!(
+            inside <= 0.1,
+            "frameset {i}: the true head is {inside:.2} outside"
+        );
+        let breast = joints.get(Joint::Breast);
+        let spine = (breast - joints.get(Joint::Root)).normalize();
+        let side = (joints.get(Joint::LShoulder) - joints.get(Joint::RShoulder)).normalize();
+        let fwd = spine.cross(side);
+        let reach = (head - breast).length();
+        let (c80, s80) = (80f64.to_radians().cos(), 80f64.to_radians().sin());
+        for (what, across) in [
+            ("forward", fwd),
+            ("sideways", side),
+            ("to the other side", -side),
+        ] {
+            let folded = breast + (spine * c80 + across * s80) * reach;
+            let out = ball_outside(hull, 1.0, folded, r);
+            eprintln!("frameset {i}: head folded {what}: {out:.2} outside (true head {inside:.2})");
+            // Measured: forward 1.00, onto a shoulder 0.33–0.40 (5–6 of
+            // the 15 samples, those above the shoulder).
+            assert!(
+                out >= 0.25,
+                "frameset {i}: a head folded {what} is only {out:.2} outside"
+            );
+            assert_eq!(ball_outside(hull, 0.0, folded, r), 0.0, "weight 0 is off");
+        }
+    }
+}
+
+/// A shoulder turned 10° off the truth (up, down, or either way about the
+/// spine), its arm aimed at the true elbow and hand as an arm fit would aim
+/// it, is brought back by the shoulder's refinement, from what the upper
+/// arm's and forearm's voxels say. The turn about the spine (forward and
+/// back, as the arm swings) is always undone; up and down the arm's
+/// evidence is weaker: measured, every start 10° down comes back (to 3–9
+/// mm), but 8 of the 16 others end 9–12° high (an upper arm hanging
+/// straight fits nearly as well from a raised shoulder).
+#[test]
+fn a_shoulder_turned_off_its_arm_is_turned_back() {
+    use glam::DQuat;
+    use voxcap::body::State;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    // 120 framesets, for a T-pose long enough to measure the body (see the
+    // relocation test).
+    let (_, mut walk, mut tracker) = CarvedWalk::tracked(dir.path(), 120);
+    let first = walk.first();
+    let lengths = tracker.profile().lengths;
+    let (mut before_sum, mut after_sum, mut n) = (0.0, 0.0, 0);
+    for i in [first + 60, first + 80, first + 100] {
+        let truth = walk.truth(i);
+        let hull = walk.carve(i);
+        // The truth through the model's bone lengths.
+        let exact = State::from_positions(&truth);
+        let pos = exact.positions(&lengths);
+        let (bp, spine) = (pos.get(Joint::Breast), exact.dir(Joint::Breast));
+        for (sh, el, ha, cu, cf) in voxcap::track::ARMS {
+            let sd = exact.dir(sh);
+            // A positive turn about `lift` lowers the shoulder.
+            let lift = spine.cross(sd).normalize();
+            // Where a turn about the spine moves the shoulder.
+            let about_spine = lift;
+            let a = 10f64.to_radians();
+            for (what, q) in [
+                ("down", DQuat::from_axis_angle(lift, a)),
+                ("up", DQuat::from_axis_angle(lift, -a)),
+                ("about the spine", DQuat::from_axis_angle(spine, a)),
+                ("back about the spine", DQuat::from_axis_angle(spine, -a)),
+            ] {
+                let mut s = exact;
+                let d = q * sd;
+                s.set_dir(sh, d);
+                let sp = bp + d * lengths.get(sh);
+                let u = (pos.get(el) - sp).normalize();
+                s.set_dir(el, u);
+                let ep = sp + u * lengths.get(el);
+                s.set_dir(ha, (pos.get(ha) - ep).normalize());
+                let before = (sp - pos.get(sh)).length();
+                let (d2, ..) = tracker
+                    .refine_shoulder(hull, &s, (sh, el, ha), (cu, cf), None)
+                    .expect("the refinement is on by default");
+                let after = (bp + d2 * lengths.get(sh) - pos.get(sh)).length();
+                let turn = d2.dot(about_spine).asin().to_degrees();
+                eprintln!(
+                    "frameset {i}, {sh:?} turned {what}: {before:.1} -> {after:.1} mm, {turn:.1}° about the spine"
+                );
+                assert!(
+                    turn.abs() <= 4.5,
+                    "frameset {i}: {sh:?} turned {what} ends {turn:.1}° about the spine"
+                );
+                (before_sum, after_sum, n) = (before_sum + before, after_sum + after, n + 1);
+            }
+        }
+    }
+    let (before, after) = (before_sum / n as f64, after_sum / n as f64);
+    eprintln!("mean shoulder error {before:.1} -> {after:.1} mm over {n} starts");
+    // Measured: 30.1 -> 16.3 mm.
+    assert!(
+        after < 0.65 * before,
+        "the shoulders end {after:.1} mm off on average, from {before:.1}"
+    );
 }
 
 /// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512)

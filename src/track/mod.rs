@@ -47,6 +47,25 @@ const AXES: [DVec3; 6] = [
     DVec3::NEG_Z,
 ];
 
+/// The arms, left then right: shoulder, elbow and hand joints, upper-arm and
+/// forearm cylinders.
+pub const ARMS: [(Joint, Joint, Joint, Cylinder, Cylinder); 2] = [
+    (
+        Joint::LShoulder,
+        Joint::LElbow,
+        Joint::LHand,
+        Cylinder::LUpperArm,
+        Cylinder::LForearm,
+    ),
+    (
+        Joint::RShoulder,
+        Joint::RElbow,
+        Joint::RHand,
+        Cylinder::RUpperArm,
+        Cylinder::RForearm,
+    ),
+];
+
 /// Tracker settings.
 #[derive(Clone, Debug)]
 pub struct TrackParams {
@@ -158,6 +177,27 @@ pub struct TrackParams {
     /// neck, degrees (the CMU dancer's reach 43° and 19°).
     pub max_neck_lean_deg: f64,
     pub max_head_tilt_deg: f64,
+    /// The neck carries a solid head: a neck candidate loses this fraction
+    /// of its fit per unit of the fraction of the head's ball, placed where
+    /// that neck points (the neck's and head's lengths from the breast),
+    /// that falls outside the hull's occupied voxels (15 sample points, see
+    /// [`ball_outside`]). Without it the neck of a person leaning forward in
+    /// a crouch folded down onto the chest's top, whose surface outscores the
+    /// short neck's own, and the head followed it 150–280 mm off. 0 turns it
+    /// off.
+    pub neck_head_solid_weight: f64,
+    /// The shoulders are a rigid pair for the torso's fit, but a real
+    /// shoulder rises, drops and moves forward and back with its arm (in
+    /// the CMU dancer's truth it drops to 64 mm below the breast). After its
+    /// arm's fit each shoulder is refined on its own: turned about the
+    /// breast up and down and about the spine, in steps from this many
+    /// degrees halving to `min_step_deg`, within `shoulder_refine_max_deg`
+    /// of the girdle, the upper arm re-aimed at the fitted elbow and the
+    /// forearm at the fitted hand; it is taken where the two fit best, less
+    /// the searches' turning cost (5 % of the fit at 20°) and the elbow's
+    /// flexion limit. 0 turns it off.
+    pub shoulder_refine_step_deg: f64,
+    pub shoulder_refine_max_deg: f64,
     /// A symmetric body fits its hull facing either way, and a fit that
     /// overshot a turn can settle facing backwards; its feet then point
     /// backwards from its pelvis (which a standing person's feet never do).
@@ -212,6 +252,9 @@ impl Default for TrackParams {
             spine_head_tolerance_deg: 5.0,
             max_neck_lean_deg: 70.0,
             max_head_tilt_deg: 45.0,
+            neck_head_solid_weight: 2.0,
+            shoulder_refine_step_deg: 4.0,
+            shoulder_refine_max_deg: 12.0,
             flip_after: 2,
             flip_margin: 0.95,
             bounds_mm: None,
@@ -665,6 +708,27 @@ pub fn axis_outside(hull: &Hull, weight: f64, a: DVec3, d: DVec3, len: f64) -> f
         })
         .count();
     weight * out as f64 / n as f64
+}
+
+/// The fraction of the ball at `c` of radius `r` outside the hull's occupied
+/// voxels, times `weight`: sampled at its centre and 14 points half its
+/// radius out (the six axes and the eight diagonals), so a ball inside a
+/// solid part reads 0 even where the carving left a few tunnels through it.
+pub fn ball_outside(hull: &Hull, weight: f64, c: DVec3, r: f64) -> f64 {
+    let Some(grid) = hull.grid.as_ref().filter(|_| weight > 0.0) else {
+        return 0.0;
+    };
+    let diagonal = 0.5 * r / 3f64.sqrt();
+    let corners = (0..8).map(|i: u32| {
+        let sign = |bit: u32| if i & bit == 0 { diagonal } else { -diagonal };
+        DVec3::new(sign(1), sign(2), sign(4))
+    });
+    let out = std::iter::once(DVec3::ZERO)
+        .chain(AXES.iter().map(|d| *d * 0.5 * r))
+        .chain(corners)
+        .filter(|off| !grid.voxel_of(c + *off).is_some_and(|v| hull.is_occupied(v)))
+        .count();
+    weight * out as f64 / 15.0
 }
 
 /// The distance from a cylinder's axis (radius `r`, with the tolerance)
@@ -1281,9 +1345,18 @@ impl Tracker {
 
         // --- Neck and head.
         let bp = pos.get(Joint::Breast);
-        // The neck leans at most `max_neck_lean_deg` from the spine.
+        // The neck leans at most `max_neck_lean_deg` from the spine, and
+        // points at a solid head.
         let max_neck = self.params.max_neck_lean_deg;
-        let neck_limit = move |n: DVec3| flex_limit(spine, n, max_neck, lw);
+        let (solid_w, head_reach, head_r0) = (
+            self.params.neck_head_solid_weight,
+            l(Joint::Neck) + l(Joint::Head),
+            self.profile.head_radius,
+        );
+        let neck_limit = move |n: DVec3| {
+            flex_limit(spine, n, max_neck, lw)
+                + ball_outside(hull, solid_w, bp + n * head_reach, head_r0)
+        };
         let (d, f) = self.search_limb(
             hull,
             bp,
@@ -1394,22 +1467,7 @@ impl Tracker {
         }
         let torso_excl = self.torso_section(root, spine, s.dir(Joint::LShoulder));
         pos = s.positions(&lengths);
-        for (sh, el, ha, cu, cf) in [
-            (
-                Joint::LShoulder,
-                Joint::LElbow,
-                Joint::LHand,
-                Cylinder::LUpperArm,
-                Cylinder::LForearm,
-            ),
-            (
-                Joint::RShoulder,
-                Joint::RElbow,
-                Joint::RHand,
-                Cylinder::RUpperArm,
-                Cylinder::RForearm,
-            ),
-        ] {
+        for (sh, el, ha, cu, cf) in ARMS {
             let sp = pos.get(sh);
             let (d, f) = self.search_limb(
                 hull,
@@ -1475,10 +1533,107 @@ impl Tracker {
                     s.set_dir(ha, w);
                 }
             }
+            if let Some((d, u, f, nu, nf)) =
+                self.refine_shoulder(hull, &s, (sh, el, ha), (cu, cf), torso_excl)
+            {
+                s.set_dir(sh, d);
+                s.set_dir(el, u);
+                s.set_dir(ha, f);
+                fitness[cu.index()] = nu;
+                fitness[cf.index()] = nf;
+            }
         }
 
         self.widen = saved_widen;
         (s, fitness, head_fitness)
+    }
+
+    /// One shoulder refined on its own after its arm's fit (see
+    /// [`TrackParams::shoulder_refine_step_deg`]): the shoulder's, elbow's
+    /// and hand's new directions and the upper arm's and forearm's eq 8
+    /// counts there, or `None` when the refinement is off. `torso` is the
+    /// torso's section the arm searches leave out.
+    pub fn refine_shoulder(
+        &mut self,
+        hull: &Hull,
+        s: &State,
+        (sh, el, ha): (Joint, Joint, Joint),
+        (cu, cf): (Cylinder, Cylinder),
+        torso: Option<Section>,
+    ) -> Option<(DVec3, DVec3, DVec3, u32, u32)> {
+        let step0 = self.params.shoulder_refine_step_deg.to_radians();
+        if step0 <= 0.0 {
+            return None;
+        }
+        let lengths = self.profile.lengths;
+        let l = |j: Joint| lengths.get(j);
+        let (spine, sd) = (s.dir(Joint::Breast), s.dir(sh));
+        let lift = spine.cross(sd).normalize_or(DVec3::X);
+        let bp = s.positions(&lengths).get(Joint::Breast);
+        let elbow = bp + sd * l(sh) + s.dir(el) * l(el);
+        let hand = elbow + s.dir(ha) * l(ha);
+        let (ru, rf) = (self.radius(cu), self.radius(cf));
+        let max_turn = self.params.shoulder_refine_max_deg.to_radians();
+        // The arm's own voxels are claimed by now: the probe is gathered
+        // unweighted, or the moved cylinders would prefer unclaimed surface.
+        let mut probe = std::mem::take(&mut self.sc.probe);
+        gather_segment(
+            &mut probe,
+            hull,
+            bp + sd * l(sh),
+            hand,
+            ru.max(rf),
+            max_turn * l(sh) + 20.0,
+            torso,
+            1,
+        );
+        self.sc.probe = probe;
+        // The shoulder turned `a` up (about spine × shoulder) and `b` about
+        // the spine; the upper arm re-aimed at the elbow, the forearm at the hand.
+        let arm = |a: f64, b: f64| {
+            let d = DQuat::from_axis_angle(spine, b) * (DQuat::from_axis_angle(lift, a) * sd);
+            let sp = bp + d * l(sh);
+            let u = (elbow - sp).normalize_or(s.dir(el));
+            let ep = sp + u * l(el);
+            (d, sp, u, ep, (hand - ep).normalize_or(s.dir(ha)))
+        };
+        let fit = |t: &Self, a: f64, b: f64| {
+            let (_, sp, u, ep, f) = arm(a, b);
+            let (su, nu) = t.score(sp, u, l(el), ru);
+            let (sf, nf) = t.score(ep, f, l(ha), rf);
+            (su + sf, nu, nf, u, f)
+        };
+        let reference = fit(self, 0.0, 0.0).0.abs().max(1.0);
+        let (max_elbow, lw) = (
+            self.params.max_elbow_flex_deg,
+            self.params.joint_limit_weight,
+        );
+        let objective = |t: &Self, a: f64, b: f64| {
+            if a.abs() > max_turn || b.abs() > max_turn {
+                return f64::MIN;
+            }
+            let (sc, _, _, u, f) = fit(t, a, b);
+            // The search's turning cost (5 % of the fit at 20°) and the elbow's limit.
+            sc - reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2)
+                - reference * flex_limit(u, f, max_elbow, lw)
+        };
+        let (mut a, mut b) = (0.0, 0.0);
+        let mut best = objective(self, a, b);
+        let mut step = step0;
+        while step >= self.params.min_step_deg.to_radians() {
+            let mut moved = false;
+            for (i, k) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+                let v = objective(self, a + i * step, b + k * step);
+                if v > best {
+                    (best, a, b, moved) = (v, a + i * step, b + k * step, true);
+                }
+            }
+            if !moved {
+                step /= 2.0;
+            }
+        }
+        let (_, nu, nf, u, f) = fit(self, a, b);
+        Some((arm(a, b).0, u, f, nu, nf))
     }
 
     /// The two passes of one fit from `start`: the root placed by the slow
