@@ -1588,8 +1588,9 @@ impl Tracker {
             1,
         );
         self.sc.probe = probe;
-        // The shoulder turned `a` up (about spine × shoulder) and `b` about
-        // the spine; the upper arm re-aimed at the elbow, the forearm at the hand.
+        // The shoulder turned `a` about spine × shoulder (positive lowers
+        // it) and `b` about the spine; the upper arm re-aimed at the elbow,
+        // the forearm at the hand.
         let arm = |a: f64, b: f64| {
             let d = DQuat::from_axis_angle(spine, b) * (DQuat::from_axis_angle(lift, a) * sd);
             let sp = bp + d * l(sh);
