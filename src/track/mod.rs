@@ -704,10 +704,15 @@ pub fn axis_outside(hull: &Hull, weight: f64, a: DVec3, d: DVec3, len: f64) -> f
     let out = (0..n)
         .filter(|k| {
             let p = a + d * (len * (*k as f64 + 0.5) / n as f64);
-            !grid.voxel_of(p).is_some_and(|v| hull.is_occupied(v))
+            !occupied_at(hull, grid, p)
         })
         .count();
     weight * out as f64 / n as f64
+}
+
+/// Whether the point `p` (mm, world) lies in one of the hull's occupied voxels.
+fn occupied_at(hull: &Hull, grid: &crate::carve::Grid, p: DVec3) -> bool {
+    grid.voxel_of(p).is_some_and(|v| hull.is_occupied(v))
 }
 
 /// The fraction of the ball at `c` of radius `r` outside the hull's occupied
@@ -726,7 +731,7 @@ pub fn ball_outside(hull: &Hull, weight: f64, c: DVec3, r: f64) -> f64 {
     let out = std::iter::once(DVec3::ZERO)
         .chain(AXES.iter().map(|d| *d * 0.5 * r))
         .chain(corners)
-        .filter(|off| !grid.voxel_of(c + *off).is_some_and(|v| hull.is_occupied(v)))
+        .filter(|off| !occupied_at(hull, grid, c + *off))
         .count();
     weight * out as f64 / 15.0
 }
@@ -1618,21 +1623,11 @@ impl Tracker {
             sc - reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2)
                 - reference * flex_limit(u, f, max_elbow, lw)
         };
-        let (mut a, mut b) = (0.0, 0.0);
-        let mut best = objective(self, a, b);
-        let mut step = step0;
-        while step >= self.params.min_step_deg.to_radians() {
-            let mut moved = false;
-            for (i, k) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
-                let v = objective(self, a + i * step, b + k * step);
-                if v > best {
-                    (best, a, b, moved) = (v, a + i * step, b + k * step, true);
-                }
-            }
-            if !moved {
-                step /= 2.0;
-            }
-        }
+        let (a, b) = climb_2d(
+            |a, b| objective(self, a, b),
+            step0,
+            self.params.min_step_deg.to_radians(),
+        );
         let (_, nu, nf, u, f) = fit(self, a, b);
         Some((arm(a, b).0, u, f, nu, nf))
     }
@@ -2365,13 +2360,25 @@ fn search_1d(f: impl Fn(f64) -> f64, step0: f64, min_step: f64) -> f64 {
 /// Maximises `f` over directions near `pred` (pattern search on the tangent plane).
 fn search_sphere_dir(f: impl Fn(DVec3) -> f64, pred: DVec3, step0: f64, min_step: f64) -> DVec3 {
     let (e1, e2) = basis(pred);
-    let mut best = (0.0, 0.0, f(pred));
+    let (a, b) = climb_2d(
+        |a, b| f(tilt(pred, e1, e2, a, b)) - 0.001 * (a * a + b * b) * (180.0 / PI).powi(2),
+        step0,
+        min_step,
+    );
+    tilt(pred, e1, e2, a, b)
+}
+
+/// A hill climb of `f` over two angles from (0, 0): each round tries the
+/// four neighbours one `step` away, moves to the best that beats the
+/// current value, and halves the step when none does, down to `min_step`.
+fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64) {
+    let mut best = (0.0, 0.0, f(0.0, 0.0));
     let mut step = step0;
     while step >= min_step {
         let mut moved = false;
-        for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
-            let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
-            let v = f(tilt(pred, e1, e2, a, b)) - 0.001 * (a * a + b * b) * (180.0 / PI).powi(2);
+        for (i, k) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let (a, b) = (best.0 + i * step, best.1 + k * step);
+            let v = f(a, b);
             if v > best.2 {
                 best = (a, b, v);
                 moved = true;
@@ -2381,7 +2388,7 @@ fn search_sphere_dir(f: impl Fn(DVec3) -> f64, pred: DVec3, step0: f64, min_step
             step /= 2.0;
         }
     }
-    tilt(pred, e1, e2, best.0, best.1)
+    (best.0, best.1)
 }
 
 #[cfg(test)]
