@@ -440,9 +440,10 @@ fn the_true_head_is_solid_and_a_folded_necks_head_is_not() {
 /// it, is brought back by the shoulder's refinement, from what the upper
 /// arm's and forearm's voxels say. The turn about the spine (forward and
 /// back, as the arm swings) is always undone; up and down the arm's
-/// evidence is weaker: measured, every start 10° down comes back (to 3–9
-/// mm), but 8 of the 16 others end 9–12° high (an upper arm hanging
-/// straight fits nearly as well from a raised shoulder).
+/// evidence is weaker: measured (arm cores at `arm_core_penalty` 0.5),
+/// every start 10° down comes back (to 3–9 mm), but 9 of the 18 others
+/// end 19–35 mm off, up or down (an upper arm hanging straight fits
+/// nearly as well from a raised shoulder).
 #[test]
 fn a_shoulder_turned_off_its_arm_is_turned_back() {
     use glam::DQuat;
@@ -502,7 +503,7 @@ fn a_shoulder_turned_off_its_arm_is_turned_back() {
     }
     let (before, after) = (before_sum / n as f64, after_sum / n as f64);
     eprintln!("mean shoulder error {before:.1} -> {after:.1} mm over {n} starts");
-    // Measured: 30.1 -> 16.3 mm.
+    // Measured: 30.1 -> 14.4 mm (16.3 with the arms' cores at the torso's weight, 2).
     assert!(
         after < 0.65 * before,
         "the shoulders end {after:.1} mm off on average, from {before:.1}"

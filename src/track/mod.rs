@@ -91,6 +91,17 @@ pub struct TrackParams {
     /// overlapping another part. 0 gives the paper's pure count.
     pub core_penalty: f64,
     pub core_fraction: f64,
+    /// The core's weight in the arms' searches, re-acquisitions and
+    /// shoulder refinements, in place of `core_penalty`. An arm hangs
+    /// against the chest and side, whose surface lies within an arm
+    /// cylinder's core wherever the shoulder is a little off (in the
+    /// rendered walk, a shoulder 39 mm off put 700 of the true upper arm's
+    /// 1 825 voxels in its core, and the arm swung 20° away for a frameset):
+    /// at the torso's weight the arms left their true place for emptier
+    /// air. Over the nine CMU sessions at 2: 27.9 mm, p95 62.0, 274 lost
+    /// framesets; at 1: 26.8 / 53.5 / 233; at 0.5: 26.1 / 52.6 / 198; at 0:
+    /// 28.6 / 71.3 / 255.
+    pub arm_core_penalty: f64,
     pub fitness: Fitness,
     /// Half-width of the shell, as a fraction of the radius.
     pub shell_fraction: f64,
@@ -224,6 +235,7 @@ impl Default for TrackParams {
             torso_width: 1.0,
             torso_depth: 1.0,
             core_penalty: 2.0,
+            arm_core_penalty: 0.5,
             core_fraction: 0.6,
             fitness: Fitness::Shell,
             shell_fraction: 0.35,
@@ -1472,6 +1484,10 @@ impl Tracker {
         }
         let torso_excl = self.torso_section(root, spine, s.dir(Joint::LShoulder));
         pos = s.positions(&lengths);
+        // The arms score their cores at their own weight (see
+        // `TrackParams::arm_core_penalty`); the torso's is restored after.
+        let core_penalty = self.params.core_penalty;
+        self.params.core_penalty = self.params.arm_core_penalty;
         for (sh, el, ha, cu, cf) in ARMS {
             let sp = pos.get(sh);
             let (d, f) = self.search_limb(
@@ -1549,6 +1565,7 @@ impl Tracker {
             }
         }
 
+        self.params.core_penalty = core_penalty;
         self.widen = saved_widen;
         (s, fitness, head_fitness)
     }
@@ -1570,6 +1587,10 @@ impl Tracker {
         if step0 <= 0.0 {
             return None;
         }
+        // An arm's cores weigh `arm_core_penalty` (as in the arm searches
+        // that call this; restored below for a caller outside them).
+        let core_penalty =
+            std::mem::replace(&mut self.params.core_penalty, self.params.arm_core_penalty);
         let lengths = self.profile.lengths;
         let l = |j: Joint| lengths.get(j);
         let (spine, sd) = (s.dir(Joint::Breast), s.dir(sh));
@@ -1629,6 +1650,7 @@ impl Tracker {
             self.params.min_step_deg.to_radians(),
         );
         let (_, nu, nf, u, f) = fit(self, a, b);
+        self.params.core_penalty = core_penalty;
         Some((arm(a, b).0, u, f, nu, nf))
     }
 
