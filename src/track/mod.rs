@@ -95,10 +95,11 @@ pub struct TrackParams {
     /// shoulder refinements, in place of `core_penalty`. An arm hangs
     /// against the chest and side, whose surface lies within an arm
     /// cylinder's core wherever the shoulder is a little off (in the
-    /// rendered walk, a shoulder 39 mm off put 700 of the true upper arm's
-    /// 1 825 voxels in its core, and the arm swung 20° away for a frameset):
-    /// at the torso's weight the arms left their true place for emptier
-    /// air. Over the nine CMU sessions at 2: 27.9 mm, p95 62.0, 274 lost
+    /// rendered walk, from a shoulder 39 mm off, the upper arm's direction
+    /// of the frameset before, 2.5° from the truth, held 1 825 voxels but
+    /// scored −274, its core full of the chest's side, and the arm swung
+    /// 20° away for a frameset): at the torso's weight the arms left their
+    /// true place for emptier air. Over the nine CMU sessions at 2: 27.9 mm, p95 62.0, 274 lost
     /// framesets; at 1: 26.8 / 53.5 / 233; at 0.5: 26.1 / 52.6 / 198; at 0:
     /// 28.6 / 71.3 / 255.
     pub arm_core_penalty: f64,
