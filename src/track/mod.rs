@@ -99,9 +99,11 @@ pub struct TrackParams {
     /// of the frameset before, 2.5° from the truth, held 1 825 voxels but
     /// scored −274, its core full of the chest's side, and the arm swung
     /// 20° away for a frameset): at the torso's weight the arms left their
-    /// true place for emptier air. Over the nine CMU sessions at 2: 27.9 mm, p95 62.0, 274 lost
-    /// framesets; at 1: 26.8 / 53.5 / 233; at 0.5: 26.1 / 52.6 / 198; at 0:
-    /// 28.6 / 71.3 / 255.
+    /// true place for emptier air. Over the nine CMU sessions at 2: 27.9
+    /// mm, p95 62.0, 274 lost framesets; at 1: 26.8 / 53.5 / 233; at 0.5:
+    /// 26.1 / 52.6 / 198; at 0: 28.6 / 71.3 / 255. The root's search and
+    /// the girdle's turn, which move the arms with the torso, score them
+    /// at `core_penalty`. See [`TrackParams::core_weight`].
     pub arm_core_penalty: f64,
     pub fitness: Fitness,
     /// Half-width of the shell, as a fraction of the radius.
@@ -221,6 +223,20 @@ pub struct TrackParams {
     pub flip_margin: f64,
     /// The root stays inside this box (the capture volume), mm.
     pub bounds_mm: Option<(DVec3, DVec3)>,
+}
+
+impl TrackParams {
+    /// The weight of the surface voxels in `c`'s core where `c`'s own
+    /// direction is sought: `arm_core_penalty` for the upper arms and
+    /// forearms, `core_penalty` for every other part.
+    pub fn core_weight(&self, c: Cylinder) -> f64 {
+        match c {
+            Cylinder::LUpperArm | Cylinder::LForearm | Cylinder::RUpperArm | Cylinder::RForearm => {
+                self.arm_core_penalty
+            }
+            _ => self.core_penalty,
+        }
+    }
 }
 
 impl Default for TrackParams {
@@ -586,9 +602,18 @@ impl Tracker {
         self.sc.probe = probe;
     }
 
-    /// The search objective: eq 8, less the core penalty. `r` includes the tolerance.
-    fn score(&self, start: DVec3, dir: DVec3, len: f64, r: f64) -> (f64, u32) {
-        score_on(&self.sc.probe, &self.params, start, dir, len, r)
+    /// The search objective: eq 8, less the core's voxels at `core_weight`.
+    /// `r` includes the tolerance.
+    fn score(&self, core_weight: f64, start: DVec3, dir: DVec3, len: f64, r: f64) -> (f64, u32) {
+        score_on(
+            &self.sc.probe,
+            &self.params,
+            core_weight,
+            start,
+            dir,
+            len,
+            r,
+        )
     }
 }
 
@@ -762,16 +787,20 @@ fn contributing_radius(params: &TrackParams, r: f64) -> f64 {
     }
 }
 
-/// The search objective on a probe, and the eq 8 count. `r` includes the tolerance.
+/// The search objective on a probe, and the eq 8 count. `r` includes the
+/// tolerance; `core_weight` is the scored part's
+/// [`TrackParams::core_weight`].
+#[allow(clippy::too_many_arguments)]
 fn score_on(
     probe: &LocalPoints,
     params: &TrackParams,
+    core_weight: f64,
     start: DVec3,
     dir: DVec3,
     len: f64,
     r: f64,
 ) -> (f64, u32) {
-    score_on_in(probe, None, params, start, dir, len, r)
+    score_on_in(probe, None, params, core_weight, start, dir, len, r)
 }
 
 /// As [`score_on`], skipping the probe's chunks clear of the cylinder
@@ -781,18 +810,20 @@ fn score_on_pruned(
     probe: &LocalPoints,
     bounds: &ChunkBounds,
     params: &TrackParams,
+    core_weight: f64,
     start: DVec3,
     dir: DVec3,
     len: f64,
     r: f64,
 ) -> (f64, u32) {
-    score_on_in(probe, Some(bounds), params, start, dir, len, r)
+    score_on_in(probe, Some(bounds), params, core_weight, start, dir, len, r)
 }
 
 fn score_on_in(
     probe: &LocalPoints,
     bounds: Option<&ChunkBounds>,
     params: &TrackParams,
+    core_weight: f64,
     start: DVec3,
     dir: DVec3,
     len: f64,
@@ -805,12 +836,12 @@ fn score_on_in(
             let core = (radius * params.core_fraction).max(0.0);
             let (n, c) =
                 probe.count_cylinder_core(s, dir.as_vec3(), len as f32, r as f32, core as f32);
-            (n as f64 - params.core_penalty * c as f64, n)
+            (n as f64 - core_weight * c as f64, n)
         }
         Fitness::Shell => {
             let w = (radius * params.shell_fraction).max(2.0 * params.tolerance_mm);
             let (d, len, radius, w) = (dir.as_vec3(), len as f32, radius as f32, w as f32);
-            let (cw, tol) = (params.core_penalty as f32, params.tolerance_mm as f32);
+            let (cw, tol) = (core_weight as f32, params.tolerance_mm as f32);
             let (sc, n) = match bounds {
                 Some(b) => probe.shell_score_pruned(b, s, d, len, radius, w, cw, tol),
                 None => probe.shell_score(s, d, len, radius, w, cw, tol),
@@ -837,6 +868,7 @@ impl Tracker {
     #[allow(clippy::too_many_arguments)]
     fn search_direction(
         &self,
+        core_weight: f64,
         start: DVec3,
         pred: DVec3,
         len: f64,
@@ -847,6 +879,7 @@ impl Tracker {
     ) -> (DVec3, u32, f64) {
         search_direction_in(
             &self.params,
+            core_weight,
             self.widen,
             &self.sc,
             start,
@@ -865,6 +898,7 @@ impl Tracker {
 #[allow(clippy::too_many_arguments)]
 fn search_direction_in(
     params: &TrackParams,
+    core_weight: f64,
     widen: f64,
     sc: &Scratch,
     start: DVec3,
@@ -885,16 +919,24 @@ fn search_direction_in(
     };
     let eval_on = |probe: &LocalPoints, reference: f64, a: f64, b: f64| -> (f64, u32, DVec3) {
         let d = tilt(pred, e1, e2, a, b);
-        let (sc, c) = score_on(probe, params, start - d * ext, d, len + ext, r);
+        let (sc, c) = score_on(probe, params, core_weight, start - d * ext, d, len + ext, r);
         (sc - cost(reference, a, b) - reference * penalty(d), c, d)
     };
     // Coarse stage on the subsample: a ±2-step grid, and the direction
     // the bone had last time (a prediction can overshoot a reversal).
     let sub = &sc.probe_sub;
-    let ref_sub = score_on(sub, params, start - pred * ext, pred, len + ext, r)
-        .0
-        .abs()
-        .max(1.0);
+    let ref_sub = score_on(
+        sub,
+        params,
+        core_weight,
+        start - pred * ext,
+        pred,
+        len + ext,
+        r,
+    )
+    .0
+    .abs()
+    .max(1.0);
     let mut coarse = (0.0, 0.0, f64::MIN);
     let mut consider = |a: f64, b: f64| {
         let e = eval_on(sub, ref_sub, a, b);
@@ -915,10 +957,18 @@ fn search_direction_in(
         }
     }
     // Fine stage on the full probe, halving the step.
-    let reference = score_on(&sc.probe, params, start - pred * ext, pred, len + ext, r)
-        .0
-        .abs()
-        .max(1.0);
+    let reference = score_on(
+        &sc.probe,
+        params,
+        core_weight,
+        start - pred * ext,
+        pred,
+        len + ext,
+        r,
+    )
+    .0
+    .abs()
+    .max(1.0);
     // Each round scores the best direction's four neighbours one step
     // away on the probe's points near them only (`focus`): the voxels
     // within reach of any direction within `bound` (a chord) of the focus
@@ -1060,11 +1110,26 @@ impl Tracker {
                 l(c.child()) + e - t.trim(c),
             )
         };
+        // Every part's core weighs the torso's here, the arms' too: the
+        // root moved into the arms' place shows as their cores filling.
+        // (With the arms at their own weight here and in the girdle's turn
+        // below: CMU 27.4 mm / p95 54.0 / 252 lost framesets against 26.1 /
+        // 52.6 / 198; here only: 26.0 / 52.2 / 206.)
         let root_score = |t: &Self, probes: &[LocalPoints], delta: DVec3| -> f64 {
             let mut sc = 0.0;
             for &c in root_parts {
                 let (start, d, len) = part(t, c, delta);
-                sc += score_on(&probes[c.index()], &t.params, start, d, len, t.radius(c)).0;
+                let cw = t.params.core_penalty;
+                sc += score_on(
+                    &probes[c.index()],
+                    &t.params,
+                    cw,
+                    start,
+                    d,
+                    len,
+                    t.radius(c),
+                )
+                .0;
             }
             let hc = (head0 + delta).as_vec3() - probes[12].anchor;
             sc += probes[12].count_sphere(hc, head_r as f32) as f64;
@@ -1201,7 +1266,10 @@ impl Tracker {
         let reach = (l(Joint::LKnee) * (2.0 * self.params.step_deg * widen).to_radians().sin())
             .max(30.0)
             + 20.0;
-        let thigh_r = self.radius(Cylinder::LThigh);
+        let (thigh_r, thigh_w) = (
+            self.radius(Cylinder::LThigh),
+            self.params.core_weight(Cylinder::LThigh),
+        );
         let lt = l(Joint::Breast);
         let rt = self.profile.radius(Cylinder::Torso);
         if let Some(phi) = self.girdle_twist(
@@ -1231,7 +1299,7 @@ impl Tracker {
                 let mut sc = 0.0;
                 for (hip, knee) in [(Joint::LHip, Joint::LKnee), (Joint::RHip, Joint::RKnee)] {
                     let hp = root + q * pred.dir(hip) * l(hip);
-                    sc += t.score(hp, pred.dir(knee), l(knee), thigh_r).0;
+                    sc += t.score(thigh_w, hp, pred.dir(knee), l(knee), thigh_r).0;
                 }
                 sc - 0.01 * phi.to_degrees().powi(2)
             };
@@ -1430,7 +1498,8 @@ impl Tracker {
             );
         };
         // The upper arms' eq 8 count with the girdle turned by `phi`, the
-        // arms hanging as predicted or (`turn_arms`) turned with it.
+        // arms hanging as predicted or (`turn_arms`) turned with it; their
+        // cores at the torso's weight, as in the root's search.
         let arms_score = |t: &Self, phi: f64, turn_arms: bool| -> f64 {
             let q = DQuat::from_axis_angle(spine, phi);
             let mut sc = 0.0;
@@ -1444,7 +1513,7 @@ impl Tracker {
                 } else {
                     pred.dir(el)
                 };
-                sc += t.score(p, d, l(el), arm_r).0;
+                sc += t.score(t.params.core_penalty, p, d, l(el), arm_r).0;
             }
             sc
         };
@@ -1485,10 +1554,6 @@ impl Tracker {
         }
         let torso_excl = self.torso_section(root, spine, s.dir(Joint::LShoulder));
         pos = s.positions(&lengths);
-        // The arms score their cores at their own weight (see
-        // `TrackParams::arm_core_penalty`); the torso's is restored after.
-        let core_penalty = self.params.core_penalty;
-        self.params.core_penalty = self.params.arm_core_penalty;
         for (sh, el, ha, cu, cf) in ARMS {
             let sp = pos.get(sh);
             let (d, f) = self.search_limb(
@@ -1566,7 +1631,6 @@ impl Tracker {
             }
         }
 
-        self.params.core_penalty = core_penalty;
         self.widen = saved_widen;
         (s, fitness, head_fitness)
     }
@@ -1588,10 +1652,6 @@ impl Tracker {
         if step0 <= 0.0 {
             return None;
         }
-        // An arm's cores weigh `arm_core_penalty` (as in the arm searches
-        // that call this; restored below for a caller outside them).
-        let core_penalty =
-            std::mem::replace(&mut self.params.core_penalty, self.params.arm_core_penalty);
         let lengths = self.profile.lengths;
         let l = |j: Joint| lengths.get(j);
         let (spine, sd) = (s.dir(Joint::Breast), s.dir(sh));
@@ -1600,6 +1660,7 @@ impl Tracker {
         let elbow = bp + sd * l(sh) + s.dir(el) * l(el);
         let hand = elbow + s.dir(ha) * l(ha);
         let (ru, rf) = (self.radius(cu), self.radius(cf));
+        let (wu, wf) = (self.params.core_weight(cu), self.params.core_weight(cf));
         let max_turn = self.params.shoulder_refine_max_deg.to_radians();
         // The arm's own voxels are claimed by now: the probe is gathered
         // unweighted, or the moved cylinders would prefer unclaimed surface.
@@ -1627,8 +1688,8 @@ impl Tracker {
         };
         let fit = |t: &Self, a: f64, b: f64| {
             let (_, sp, u, ep, f) = arm(a, b);
-            let (su, nu) = t.score(sp, u, l(el), ru);
-            let (sf, nf) = t.score(ep, f, l(ha), rf);
+            let (su, nu) = t.score(wu, sp, u, l(el), ru);
+            let (sf, nf) = t.score(wf, ep, f, l(ha), rf);
             (su + sf, nu, nf, u, f)
         };
         let reference = fit(self, 0.0, 0.0).0.abs().max(1.0);
@@ -1651,7 +1712,6 @@ impl Tracker {
             self.params.min_step_deg.to_radians(),
         );
         let (_, nu, nf, u, f) = fit(self, a, b);
-        self.params.core_penalty = core_penalty;
         Some((arm(a, b).0, u, f, nu, nf))
     }
 
@@ -1844,9 +1904,10 @@ impl Tracker {
             state.dir(Joint::LShoulder),
         );
         self.gather(hull, start, start + dir * len, r, 10.0, excl);
-        let a = self.score(start, dir, len, r).0;
+        let w = self.params.core_weight(cyl);
+        let a = self.score(w, start, dir, len, r).0;
         self.gather(hull, start, start + dir * len, r, 10.0, None);
-        (a, self.score(start, dir, len, r).0)
+        (a, self.score(w, start, dir, len, r).0)
     }
 
     /// Diagnostics: the per-part scores with the whole `state` shifted up by
@@ -1875,6 +1936,7 @@ impl Tracker {
                 row[c.index()] = score_on(
                     &probe,
                     &self.params,
+                    self.params.core_weight(c),
                     p.get(c.parent()) + d - state.dir(c.child()) * e,
                     state.dir(c.child()),
                     lengths.get(c.child()) + e - self.trim(c),
@@ -2006,7 +2068,7 @@ impl Tracker {
         let axis = AxisWeights::of(&self.params);
         let wrapped = |d: DVec3| penalty(d) + axis.penalty(hull, exclude, start, d, len);
         let penalty: Penalty = &wrapped;
-        let r = self.radius(cyl);
+        let (r, cw) = (self.radius(cyl), self.params.core_weight(cyl));
         let sweep = (2.5 * self.params.step_deg * self.widen)
             .to_radians()
             .min(PI / 2.0);
@@ -2019,7 +2081,7 @@ impl Tracker {
             reach,
             exclude,
         );
-        let (d, n, sc) = self.search_direction(start, pred, len, r, ext, last, penalty);
+        let (d, n, sc) = self.search_direction(cw, start, pred, len, r, ext, last, penalty);
         // A limb whose fit collapsed (its score under 55 % of its recent
         // median) is looked for all around its joint: a fast reversal can
         // leave the prediction's window.
@@ -2037,6 +2099,7 @@ impl Tracker {
                     &self.sc.probe_sub,
                     &bounds,
                     &self.params,
+                    cw,
                     start - cand * ext,
                     cand,
                     len + ext,
@@ -2048,7 +2111,8 @@ impl Tracker {
                 }
             }
             self.sc.sub_bounds = bounds;
-            let (d2, n2, sc2) = self.search_direction(start, best.1, len, r, ext, Some(d), penalty);
+            let (d2, n2, sc2) =
+                self.search_direction(cw, start, best.1, len, r, ext, Some(d), penalty);
             // Re-acquire only on evidence as strong as the limb usually
             // gives: a limb hidden in the torso coasts on its prediction.
             if sc2 > sc && sc2 >= self.params.recover_fraction * typical {
@@ -2132,6 +2196,7 @@ impl Tracker {
         let [(l1, c1), (l2, c2)] = bones;
         let (r1, r2) = (self.radius(c1), self.radius(c2));
         let params = &self.params;
+        let (w1, w2) = (params.core_weight(c1), params.core_weight(c2));
         // The penalties with the axis penalty, which needs the chain's start.
         let axis = AxisWeights::of(params);
         let upper_at =
@@ -2140,8 +2205,8 @@ impl Tracker {
             pen_lower(u, f) + axis.penalty(hull, exclude, start + u * l1, f, l2)
         };
         let total = |probe: &LocalPoints, start: DVec3, u: DVec3, f: DVec3| {
-            let a = score_on(probe, params, start, u, l1, r1).0;
-            let b = score_on(probe, params, start + u * l1, f, l2, r2).0;
+            let a = score_on(probe, params, w1, start, u, l1, r1).0;
+            let b = score_on(probe, params, w2, start + u * l1, f, l2, r2).0;
             let s = a + b;
             s - (upper_at(start, u) + lower_at(start, u, f)) * s.abs().max(1.0)
         };
@@ -2179,7 +2244,8 @@ impl Tracker {
             };
             let up = |u: DVec3| upper_at(start, u);
             let lo = |u: DVec3, f: DVec3| lower_at(start, u, f);
-            let (u, f) = best_chain_in(params, widen, sc, start, [(l1, r1), (l2, r2)], &up, &lo);
+            let bones = [(l1, r1, w1), (l2, r2, w2)];
+            let (u, f) = best_chain_in(params, widen, sc, start, bones, &up, &lo);
             (now, total(&sc.probe, start, u, f), u, f)
         };
         let mut found: Vec<(usize, (f64, f64, DVec3, DVec3))> = pool[..workers]
@@ -2226,19 +2292,19 @@ impl Tracker {
 }
 
 /// The best chain from `start` on the probe gathered in `sc`: coarse
-/// directions all around, then refined. `bones`: length and radius (with
-/// the tolerance) of the upper and lower bone.
+/// directions all around, then refined. `bones`: length, radius (with the
+/// tolerance) and core weight of the upper and lower bone.
 #[allow(clippy::too_many_arguments)]
 fn best_chain_in(
     params: &TrackParams,
     widen: f64,
     sc: &mut Scratch,
     start: DVec3,
-    bones: [(f64, f64); 2],
+    bones: [(f64, f64, f64); 2],
     pen_upper: Penalty,
     pen_lower: PairPenalty,
 ) -> (DVec3, DVec3) {
-    let [(l1, r1), (l2, r2)] = bones;
+    let [(l1, r1, w1), (l2, r2, w2)] = bones;
     let n = params.recover_directions / 2;
     let (mut bounds, mut near_bounds) = (
         std::mem::take(&mut sc.sub_bounds),
@@ -2247,7 +2313,7 @@ fn best_chain_in(
     sc.probe_sub.bound_chunks(&mut bounds);
     let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
         .map(|u| {
-            let s = score_on_pruned(&sc.probe_sub, &bounds, params, start, u, l1, r1).0;
+            let s = score_on_pruned(&sc.probe_sub, &bounds, params, w1, start, u, l1, r1).0;
             (s - pen_upper(u) * s.abs().max(1.0), u)
         })
         .collect();
@@ -2267,14 +2333,14 @@ fn best_chain_in(
     let reach2 = l2 + contributing_radius(params, r2) + 1.0;
     let mut near = std::mem::take(&mut *sc.focus.borrow_mut());
     for u in picked {
-        let a = score_on_pruned(&sc.probe_sub, &bounds, params, start, u, l1, r1).0;
+        let a = score_on_pruned(&sc.probe_sub, &bounds, params, w1, start, u, l1, r1).0;
         let elbow = start + u * l1;
         let e = elbow.as_vec3() - sc.probe_sub.anchor;
         sc.probe_sub
             .select_near_segment(e, e, reach2 as f32, &mut near);
         near.bound_chunks(&mut near_bounds);
         for f in fibonacci_sphere(n) {
-            let b = score_on_pruned(&near, &near_bounds, params, elbow, f, l2, r2).0;
+            let b = score_on_pruned(&near, &near_bounds, params, w2, elbow, f, l2, r2).0;
             let s = a + b;
             let v = s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0);
             if v > best.0 {
@@ -2285,9 +2351,11 @@ fn best_chain_in(
     *sc.focus.borrow_mut() = near;
     (sc.sub_bounds, sc.near_bounds) = (bounds, near_bounds);
     let (_, u, f) = best;
-    let (u, _, _) = search_direction_in(params, widen, sc, start, u, l1, r1, 0.0, None, pen_upper);
+    let (u, _, _) = search_direction_in(
+        params, w1, widen, sc, start, u, l1, r1, 0.0, None, pen_upper,
+    );
     let elbow = start + u * l1;
-    let (f, _, _) = search_direction_in(params, widen, sc, elbow, f, l2, r2, 0.0, None, &|d| {
+    let (f, _, _) = search_direction_in(params, w2, widen, sc, elbow, f, l2, r2, 0.0, None, &|d| {
         pen_lower(u, d)
     });
     (u, f)
