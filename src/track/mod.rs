@@ -1110,16 +1110,14 @@ impl Tracker {
                 l(c.child()) + e - t.trim(c),
             )
         };
-        // Every part's core weighs the torso's here, the arms' too: the
-        // root moved into the arms' place shows as their cores filling.
-        // (With the arms at their own weight here and in the girdle's turn
-        // below: CMU 27.4 mm / p95 54.0 / 252 lost framesets against 26.1 /
-        // 52.6 / 198; here only: 26.0 / 52.2 / 206.)
+        // Every part's core weighs the torso's here, the arms' too. (With
+        // the arms at their own weight here: CMU 26.0 mm / p95 52.2 / 206
+        // lost framesets; here and in the girdle's turn below: 27.4 / 54.0 /
+        // 252; against 26.1 / 52.6 / 198 as it is.)
         let root_score = |t: &Self, probes: &[LocalPoints], delta: DVec3| -> f64 {
-            let mut sc = 0.0;
+            let (mut sc, cw) = (0.0, t.params.core_penalty);
             for &c in root_parts {
                 let (start, d, len) = part(t, c, delta);
-                let cw = t.params.core_penalty;
                 sc += score_on(
                     &probes[c.index()],
                     &t.params,
@@ -1886,8 +1884,9 @@ impl Tracker {
         (phi.abs() <= limit).then_some(phi)
     }
 
-    /// Diagnostics: the score of one cylinder placed at `start` along `dir`
-    /// (with and without the torso exclusion of the state's torso).
+    /// Diagnostics: the score of one cylinder placed at `start` along `dir`,
+    /// as its own search scores it (with and without the torso exclusion of
+    /// the state's torso).
     pub fn limb_score(
         &mut self,
         hull: &Hull,
@@ -1936,7 +1935,7 @@ impl Tracker {
                 row[c.index()] = score_on(
                     &probe,
                     &self.params,
-                    self.params.core_weight(c),
+                    self.params.core_penalty,
                     p.get(c.parent()) + d - state.dir(c.child()) * e,
                     state.dir(c.child()),
                     lengths.get(c.child()) + e - self.trim(c),
