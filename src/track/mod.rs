@@ -924,19 +924,21 @@ fn search_direction_in(
     };
     // Coarse stage on the subsample: a ±2-step grid, and the direction
     // the bone had last time (a prediction can overshoot a reversal).
+    // Each stage's reference: the predicted direction's fit on its probe.
+    let reference_on = |probe: &LocalPoints| {
+        let (sc, _) = score_on(
+            probe,
+            params,
+            core_weight,
+            start - pred * ext,
+            pred,
+            len + ext,
+            r,
+        );
+        sc.abs().max(1.0)
+    };
     let sub = &sc.probe_sub;
-    let ref_sub = score_on(
-        sub,
-        params,
-        core_weight,
-        start - pred * ext,
-        pred,
-        len + ext,
-        r,
-    )
-    .0
-    .abs()
-    .max(1.0);
+    let ref_sub = reference_on(sub);
     let mut coarse = (0.0, 0.0, f64::MIN);
     let mut consider = |a: f64, b: f64| {
         let e = eval_on(sub, ref_sub, a, b);
@@ -957,18 +959,7 @@ fn search_direction_in(
         }
     }
     // Fine stage on the full probe, halving the step.
-    let reference = score_on(
-        &sc.probe,
-        params,
-        core_weight,
-        start - pred * ext,
-        pred,
-        len + ext,
-        r,
-    )
-    .0
-    .abs()
-    .max(1.0);
+    let reference = reference_on(&sc.probe);
     // Each round scores the best direction's four neighbours one step
     // away on the probe's points near them only (`focus`): the voxels
     // within reach of any direction within `bound` (a chord) of the focus
