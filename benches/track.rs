@@ -14,6 +14,8 @@ use voxcap_core::config::Config;
 use voxcap_core::session::{Codec, SessionReader};
 
 const FRAMES: usize = 30;
+/// Timed passes over the same framesets for the median.
+const PASSES: usize = 7;
 
 fn hulls() -> (Vec<Hull>, voxcap::track::init::TPoseFit) {
     let dir = tempfile::tempdir().unwrap();
@@ -70,23 +72,35 @@ fn bench(c: &mut Criterion) {
     }
     let start = *warm.state();
     // The issue's figure is the median per frameset: time each one (the
-    // criterion figure below is their mean).
-    let mut t = Tracker::new(fit.profile.clone(), start, params.clone());
-    let mut ms: Vec<f64> = timed
-        .iter()
-        .map(|h| {
-            let t0 = std::time::Instant::now();
-            t.track(h);
-            t0.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    ms.sort_by(f64::total_cmp);
+    // criterion figure below is their mean). On a shared machine one pass
+    // varies by a third from run to run, so the 30 framesets are tracked in
+    // `PASSES` passes, each from the same start, and the median is over all
+    // of them (each pass's median is printed too).
+    let mut all = Vec::new();
+    let mut pass_medians = Vec::new();
+    for _ in 0..PASSES {
+        let mut t = Tracker::new(fit.profile.clone(), start, params.clone());
+        let mut ms: Vec<f64> = timed
+            .iter()
+            .map(|h| {
+                let t0 = std::time::Instant::now();
+                t.track(h);
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        ms.sort_by(f64::total_cmp);
+        pass_medians.push(format!("{:.1}", ms[ms.len() / 2]));
+        all.extend(ms);
+    }
+    all.sort_by(f64::total_cmp);
     eprintln!(
-        "track per frameset over {} framesets: median {:.1} ms, p90 {:.1} ms, max {:.1} ms",
-        ms.len(),
-        ms[ms.len() / 2],
-        ms[ms.len() * 9 / 10],
-        ms[ms.len() - 1]
+        "track per frameset over {PASSES} passes of {} framesets: median {:.1} ms, p90 {:.1} ms, \
+         max {:.1} ms; each pass's median {}",
+        timed.len(),
+        all[all.len() / 2],
+        all[all.len() * 9 / 10],
+        all[all.len() - 1],
+        pass_medians.join(", ")
     );
     let mut g = c.benchmark_group("track_paper16_5mm");
     g.throughput(Throughput::Elements(FRAMES as u64));

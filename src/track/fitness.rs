@@ -294,15 +294,15 @@ impl LocalPoints {
     /// Flags in `claims` the points within `r` of the cylinder from `start`
     /// (relative to the anchor) along `dir` for `len`.
     pub fn claim_cylinder(&self, start: Vec3, dir: Vec3, len: f32, r: f32, claims: &mut [u8]) {
-        for i in 0..self.x.len() {
+        let r2 = r * r;
+        let n = self.score_len().min(self.idx.len());
+        for i in 0..n {
             let q = Vec3::new(self.x[i], self.y[i], self.z[i]) - start;
             let t = q.dot(dir);
-            if t >= 0.0
-                && t <= len
-                && (q - dir * t).length_squared() <= r * r
-                && let Some(c) = claims.get_mut(self.idx[i] as usize)
-            {
-                *c = 1;
+            // Branch-free: whether a point is in is close to a coin toss.
+            let inside = (t >= 0.0) & (t <= len) & ((q - dir * t).length_squared() <= r2);
+            if let Some(c) = claims.get_mut(self.idx[i] as usize) {
+                *c |= inside as u8;
             }
         }
     }
@@ -743,9 +743,17 @@ impl LocalPoints {
     /// Every `k`-th point into `out` (a subsample for coarse searches).
     pub fn subsample_into(&self, k: usize, out: &mut LocalPoints) {
         out.clear_for(self.anchor);
-        for i in (0..self.x.len()).step_by(k.max(1)) {
-            out.push_from(self, i);
+        let k = k.max(1);
+        for (to, from) in [
+            (&mut out.x, &self.x),
+            (&mut out.y, &self.y),
+            (&mut out.z, &self.z),
+            (&mut out.d2, &self.d2),
+            (&mut out.w, &self.w),
+        ] {
+            to.extend(from.iter().step_by(k));
         }
+        out.idx.extend(self.idx.iter().step_by(k));
     }
 
     /// Into `out`, the points within `lim` of the segment from `a` to `b`

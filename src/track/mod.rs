@@ -32,7 +32,8 @@ use std::f64::consts::PI;
 use voxcap_core::skeleton::{JOINT_COUNT, Joint, JointPositions};
 
 /// What a candidate direction costs beyond its fit (joint limits), relative
-/// to the fit; `Sync`, as a chain's starts are searched in parallel.
+/// to the fit; `Sync`, as a chain's starts are searched in parallel. Never
+/// negative: searches skip it for candidates whose fit alone already loses.
 type Penalty<'a> = &'a (dyn Fn(DVec3) -> f64 + Sync);
 /// The same for a two-bone chain (upper, lower).
 type PairPenalty<'a> = &'a (dyn Fn(DVec3, DVec3) -> f64 + Sync);
@@ -917,10 +918,18 @@ fn search_direction_in(
     let cost = |reference: f64, a: f64, b: f64| {
         reference * 0.05 * (a * a + b * b) / 20f64.to_radians().powi(2)
     };
-    let eval_on = |probe: &LocalPoints, reference: f64, a: f64, b: f64| -> (f64, u32, DVec3) {
+    // A candidate's objective, or (when its fit less the turning cost
+    // already cannot beat `beat`) that upper bound: the penalty is ≥ 0, so
+    // it could only lower it, and every caller takes a candidate only when
+    // it beats `beat`.
+    let eval_on = |probe: &LocalPoints, reference: f64, beat: f64, a: f64, b: f64| {
         let d = tilt(pred, e1, e2, a, b);
         let (sc, c) = score_on(probe, params, core_weight, start - d * ext, d, len + ext, r);
-        (sc - cost(reference, a, b) - reference * penalty(d), c, d)
+        let bound = sc - cost(reference, a, b);
+        if bound <= beat {
+            return (bound, c, d);
+        }
+        (bound - reference * penalty(d), c, d)
     };
     // Coarse stage on the subsample: a ±2-step grid, and the direction
     // the bone had last time (a prediction can overshoot a reversal).
@@ -941,7 +950,7 @@ fn search_direction_in(
     let ref_sub = reference_on(sub);
     let mut coarse = (0.0, 0.0, f64::MIN);
     let mut consider = |a: f64, b: f64| {
-        let e = eval_on(sub, ref_sub, a, b);
+        let e = eval_on(sub, ref_sub, coarse.2, a, b);
         if e.0 > coarse.2 {
             coarse = (a, b, e.0);
         }
@@ -987,16 +996,17 @@ fn search_direction_in(
         }
         Some((d, bound))
     };
-    let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, a: f64, b: f64| {
+    let eval = |focus: &LocalPoints, centre: Option<(DVec3, f64)>, beat: f64, a: f64, b: f64| {
         let d = tilt(pred, e1, e2, a, b);
         let probe = if covered(centre, d, 0.0) {
             focus
         } else {
             &sc.probe
         };
-        eval_on(probe, reference, a, b)
+        eval_on(probe, reference, beat, a, b)
     };
-    let mut best = (coarse.0, coarse.1, eval(&focus, centre, coarse.0, coarse.1));
+    let first = eval(&focus, centre, f64::NEG_INFINITY, coarse.0, coarse.1);
+    let mut best = (coarse.0, coarse.1, first);
     let mut step = step0 / 2.0;
     while step >= min_step {
         // Every neighbour lies within `step` (an angle, so a longer chord
@@ -1008,7 +1018,7 @@ fn search_direction_in(
         let mut moved = false;
         for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
             let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
-            let e = eval(&focus, centre, a, b);
+            let e = eval(&focus, centre, best.2.0, a, b);
             if e.0 > best.2.0 {
                 best = (a, b, e);
                 moved = true;
@@ -2095,6 +2105,11 @@ impl Tracker {
                     len + ext,
                     r,
                 );
+                // The penalty (≥ 0) can only lower a candidate that
+                // already fails to beat the best.
+                if sc <= best.0 {
+                    continue;
+                }
                 let sc = sc - 4.0 * penalty(cand) * sc.abs().max(1.0) / 4.0;
                 if sc > best.0 {
                     best = (sc, cand);
@@ -2324,6 +2339,7 @@ fn best_chain_in(
     let mut near = std::mem::take(&mut *sc.focus.borrow_mut());
     for u in picked {
         let a = score_on_pruned(&sc.probe_sub, &bounds, params, w1, start, u, l1, r1).0;
+        let upper_penalty = pen_upper(u);
         let elbow = start + u * l1;
         let e = elbow.as_vec3() - sc.probe_sub.anchor;
         sc.probe_sub
@@ -2332,7 +2348,11 @@ fn best_chain_in(
         for f in fibonacci_sphere(n) {
             let b = score_on_pruned(&near, &near_bounds, params, w2, elbow, f, l2, r2).0;
             let s = a + b;
-            let v = s - (pen_upper(u) + pen_lower(u, f)) * s.abs().max(1.0);
+            // The penalties (≥ 0) can only lower a chain that already loses.
+            if s <= best.0 {
+                continue;
+            }
+            let v = s - (upper_penalty + pen_lower(u, f)) * s.abs().max(1.0);
             if v > best.0 {
                 best = (v, u, f);
             }
