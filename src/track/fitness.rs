@@ -295,14 +295,36 @@ impl LocalPoints {
     /// (relative to the anchor) along `dir` for `len`.
     pub fn claim_cylinder(&self, start: Vec3, dir: Vec3, len: f32, r: f32, claims: &mut [u8]) {
         let r2 = r * r;
+        let mut from = 0;
+        #[cfg(target_arch = "x86_64")]
+        if *AVX512 {
+            // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
+            from = unsafe { avx512::claim_cylinder(self, start, dir, len, r2, claims) };
+        }
+        self.claim_portable(from, start, dir, len, r2, claims);
+    }
+
+    /// The portable loop of [`Self::claim_cylinder`] from point `from` on
+    /// (`r2` the radius squared).
+    fn claim_portable(
+        &self,
+        from: usize,
+        start: Vec3,
+        dir: Vec3,
+        len: f32,
+        r2: f32,
+        claims: &mut [u8],
+    ) {
         let n = self.score_len().min(self.idx.len());
-        for i in 0..n {
+        for i in from..n {
             let q = Vec3::new(self.x[i], self.y[i], self.z[i]) - start;
             let t = q.dot(dir);
-            // Branch-free: whether a point is in is close to a coin toss.
-            let inside = (t >= 0.0) & (t <= len) & ((q - dir * t).length_squared() <= r2);
-            if let Some(c) = claims.get_mut(self.idx[i] as usize) {
-                *c |= inside as u8;
+            if t >= 0.0
+                && t <= len
+                && (q - dir * t).length_squared() <= r2
+                && let Some(c) = claims.get_mut(self.idx[i] as usize)
+            {
+                *c = 1;
             }
         }
     }
@@ -1052,6 +1074,49 @@ mod tests {
                     fast.len().abs_diff(expect) <= 2,
                     "{} vs {expect}",
                     fast.len()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_claim_flags_what_the_portable_loop_flags() {
+        let mut rng = voxcap_core::rng::Rng::new(14);
+        for n in [0, 1, 15, 16, 17, 100, 4000] {
+            let (pts, mut l) = cloud(n as u64 + 40, n);
+            // Surface indices out of order, some past the claims' end.
+            l.idx = (0..n as u32).map(|i| (i * 7919) % (n as u32 + 5)).collect();
+            for _ in 0..20 {
+                let s = rand_vec(&mut rng, -80.0, 80.0);
+                let d = rand_dir(&mut rng);
+                let (len, r) = (rng.range(20.0, 300.0) as f32, rng.range(10.0, 120.0) as f32);
+                let (mut fast, mut slow) = (vec![0u8; n], vec![0u8; n]);
+                l.claim_cylinder(s, d, len, r, &mut fast);
+                l.claim_portable(0, s, d, len, r * r, &mut slow);
+                assert_eq!(fast, slow, "n {n}");
+                // And they are the points in the cylinder.
+                let inside_by = |p: Vec3, e: f32| {
+                    let q = p - l.anchor - s;
+                    let t = q.dot(d);
+                    (e..=len - e).contains(&t) && (q - d * t).length() <= r - e
+                };
+                let inside = |p: Vec3| inside_by(p, 0.0);
+                for (i, p) in pts.iter().enumerate() {
+                    if let Some(c) = fast.get(l.idx[i] as usize)
+                        && inside_by(*p, 1e-3)
+                    {
+                        assert_eq!(*c, 1, "n {n}: point {i} in the cylinder not flagged");
+                    }
+                }
+                let flagged = fast.iter().filter(|c| **c == 1).count();
+                let expect = (0..n)
+                    .filter(|i| inside(pts[*i]) && (l.idx[*i] as usize) < n)
+                    .map(|i| l.idx[i])
+                    .collect::<std::collections::BTreeSet<_>>()
+                    .len();
+                assert!(
+                    flagged.abs_diff(expect) <= 2,
+                    "n {n}: {flagged} vs {expect}"
                 );
             }
         }

@@ -1675,6 +1675,10 @@ impl Tracker {
             1,
         );
         self.sc.probe = probe;
+        // Each bone covers a part of the probe: its scores skip the chunks
+        // clear of it (the same values).
+        let mut bounds = std::mem::take(&mut self.sc.near_bounds);
+        self.sc.probe.bound_chunks(&mut bounds);
         // The shoulder turned `a` about spine × shoulder (positive lowers
         // it) and `b` about the spine; the upper arm re-aimed at the elbow,
         // the forearm at the hand.
@@ -1687,8 +1691,11 @@ impl Tracker {
         };
         let fit = |t: &Self, a: f64, b: f64| {
             let (_, sp, u, ep, f) = arm(a, b);
-            let (su, nu) = t.score(wu, sp, u, l(el), ru);
-            let (sf, nf) = t.score(wf, ep, f, l(ha), rf);
+            let score = |w, start, d, len, r| {
+                score_on_pruned(&t.sc.probe, &bounds, &t.params, w, start, d, len, r)
+            };
+            let (su, nu) = score(wu, sp, u, l(el), ru);
+            let (sf, nf) = score(wf, ep, f, l(ha), rf);
             (su + sf, nu, nf, u, f)
         };
         let reference = fit(self, 0.0, 0.0).0.abs().max(1.0);
@@ -1711,6 +1718,7 @@ impl Tracker {
             self.params.min_step_deg.to_radians(),
         );
         let (_, nu, nf, u, f) = fit(self, a, b);
+        self.sc.near_bounds = bounds;
         Some((arm(a, b).0, u, f, nu, nf))
     }
 

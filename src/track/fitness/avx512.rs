@@ -453,3 +453,57 @@ pub(super) fn shell_score(
     k.tail(p, full, n, dir, start, core_weight, &mut score, &mut count);
     (score.iter().sum(), count.iter().sum())
 }
+
+/// [`LocalPoints::claim_cylinder`]'s test, sixteen points per step: the
+/// same float operations as the portable loop, so the same points are
+/// flagged; a step none of whose points lies in the cylinder writes nothing.
+#[target_feature(enable = "avx512f")]
+pub(super) fn claim_cylinder(
+    p: &LocalPoints,
+    start: Vec3,
+    dir: Vec3,
+    len: f32,
+    r2: f32,
+    claims: &mut [u8],
+) -> usize {
+    let n = p.score_len().min(p.idx.len());
+    let full = n / 16 * 16;
+    let set = _mm512_set1_ps;
+    let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
+    let (sx, sy, sz) = (set(start.x), set(start.y), set(start.z));
+    let (zero, lenv, r2v) = (_mm512_setzero_ps(), set(len), set(r2));
+    let mut i = 0;
+    while i < full {
+        // SAFETY: i + 16 <= full <= the length of every array read.
+        let (x, y, z) = unsafe {
+            (
+                _mm512_loadu_ps(p.x.as_ptr().add(i)),
+                _mm512_loadu_ps(p.y.as_ptr().add(i)),
+                _mm512_loadu_ps(p.z.as_ptr().add(i)),
+            )
+        };
+        let (qx, qy, qz) = (
+            _mm512_sub_ps(x, sx),
+            _mm512_sub_ps(y, sy),
+            _mm512_sub_ps(z, sz),
+        );
+        let t = dot(qx, qy, qz, dx, dy, dz);
+        let (fx, fy, fz) = (
+            _mm512_sub_ps(qx, _mm512_mul_ps(dx, t)),
+            _mm512_sub_ps(qy, _mm512_mul_ps(dy, t)),
+            _mm512_sub_ps(qz, _mm512_mul_ps(dz, t)),
+        );
+        let mut inside = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(t, zero)
+            & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t, lenv)
+            & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dot(fx, fy, fz, fx, fy, fz), r2v);
+        while inside != 0 {
+            let lane = inside.trailing_zeros() as usize;
+            inside &= inside - 1;
+            if let Some(c) = claims.get_mut(p.idx[i + lane] as usize) {
+                *c = 1;
+            }
+        }
+        i += 16;
+    }
+    full
+}
