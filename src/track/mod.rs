@@ -359,6 +359,8 @@ struct Scratch {
     focus: std::cell::RefCell<LocalPoints>,
     /// Scratch for narrowing `focus` from itself.
     focus_spare: std::cell::RefCell<LocalPoints>,
+    /// The chunk bounds of `probe_sub` in a direction search's coarse stage.
+    coarse_bounds: std::cell::RefCell<ChunkBounds>,
     /// Chunk bounds of `probe_sub` and of a chain's points near its elbow,
     /// for the all-round searches of a recovery.
     sub_bounds: ChunkBounds,
@@ -922,9 +924,23 @@ fn search_direction_in(
     // already cannot beat `beat`) that upper bound: the penalty is ≥ 0, so
     // it could only lower it, and every caller takes a candidate only when
     // it beats `beat`.
-    let eval_on = |probe: &LocalPoints, reference: f64, beat: f64, a: f64, b: f64| {
+    let eval_on = |probe: &LocalPoints,
+                   bounds: Option<&ChunkBounds>,
+                   reference: f64,
+                   beat: f64,
+                   a: f64,
+                   b: f64| {
         let d = tilt(pred, e1, e2, a, b);
-        let (sc, c) = score_on(probe, params, core_weight, start - d * ext, d, len + ext, r);
+        let (sc, c) = score_on_in(
+            probe,
+            bounds,
+            params,
+            core_weight,
+            start - d * ext,
+            d,
+            len + ext,
+            r,
+        );
         let bound = sc - cost(reference, a, b);
         if bound <= beat {
             return (bound, c, d);
@@ -948,9 +964,13 @@ fn search_direction_in(
     };
     let sub = &sc.probe_sub;
     let ref_sub = reference_on(sub);
+    // Each coarse candidate covers a part of the subsample: its scores skip
+    // the chunks clear of it (the same values).
+    let mut sub_bounds = sc.coarse_bounds.borrow_mut();
+    sub.bound_chunks(&mut sub_bounds);
     let mut coarse = (0.0, 0.0, f64::MIN);
     let mut consider = |a: f64, b: f64| {
-        let e = eval_on(sub, ref_sub, coarse.2, a, b);
+        let e = eval_on(sub, Some(&sub_bounds), ref_sub, coarse.2, a, b);
         if e.0 > coarse.2 {
             coarse = (a, b, e.0);
         }
@@ -967,6 +987,7 @@ fn search_direction_in(
             consider(-rho * k.dot(e2), rho * k.dot(e1));
         }
     }
+    drop(sub_bounds);
     // Fine stage on the full probe, halving the step.
     let reference = reference_on(&sc.probe);
     // Each round scores the best direction's four neighbours one step
@@ -1003,7 +1024,7 @@ fn search_direction_in(
         } else {
             &sc.probe
         };
-        eval_on(probe, reference, beat, a, b)
+        eval_on(probe, None, reference, beat, a, b)
     };
     let first = eval(&focus, centre, f64::NEG_INFINITY, coarse.0, coarse.1);
     let mut best = (coarse.0, coarse.1, first);
