@@ -12,6 +12,8 @@ use crate::carve::Hull;
 use glam::Vec3;
 
 #[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
 mod avx512;
 
 /// The torso's cross-section a limb's gather leaves out: an elliptic
@@ -195,6 +197,13 @@ impl LocalPoints {
                 unsafe { avx512::gather_run(self, first, pts, &k, claims, &mut left) };
                 return;
             }
+            #[cfg(target_arch = "x86_64")]
+            if *AVX2 {
+                // SAFETY: AVX2 was detected on this CPU (see `AVX2`), all
+                // the `target_feature` function requires.
+                unsafe { avx2::gather_run(self, first, pts, &k, claims, &mut left) };
+                return;
+            }
             for (i, p) in pts.iter().enumerate() {
                 self.gather_one(first + i, *p, &k, claims, &mut left);
             }
@@ -300,6 +309,9 @@ impl LocalPoints {
         if *AVX512 {
             // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
             from = unsafe { avx512::claim_cylinder(self, start, dir, len, r2, claims) };
+        } else if *AVX2 {
+            // SAFETY: AVX2 was detected on this CPU (see `AVX2`).
+            from = unsafe { avx2::claim_cylinder(self, start, dir, len, r2, claims) };
         }
         self.claim_portable(from, start, dir, len, r2, claims);
     }
@@ -436,15 +448,15 @@ impl LocalPoints {
                 // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
                 return unsafe { avx512::shell_score(self, &k, start, dir, core_weight, pruned) };
             }
-            // The narrower builds score every chunk: a scalar chunk test
-            // costs about what the points it would skip do.
             if *AVX2 {
-                // SAFETY: AVX2 and FMA were detected on this CPU (see `AVX2`),
-                // which is all the `target_feature` function requires.
-                return unsafe { shell_score_avx2(self, &k, start, dir, core_weight) };
+                // SAFETY: AVX2 was detected on this CPU (see `AVX2`), which
+                // is all the `target_feature` function requires.
+                return unsafe { avx2::shell_score(self, &k, start, dir, core_weight, pruned) };
             }
         }
-        let _ = pruned; // read by the AVX-512 build only
+        // The portable loop scores every chunk: a scalar chunk test costs
+        // about what the points it would skip do.
+        let _ = pruned;
         shell_score_kernel(self, &k, start, dir, core_weight)
     }
 
@@ -501,7 +513,8 @@ pub struct ChunkBounds {
     chunks: usize,
 }
 
-/// Whether the CPU runs the 8-lane (AVX2 + FMA) build of the scoring kernel.
+/// Whether the CPU runs the 8-lane (AVX2) builds of the selection loops and
+/// the scoring kernel (where AVX-512 does not run).
 #[cfg(target_arch = "x86_64")]
 static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     std::env::var_os("VOXCAP_NO_AVX2").is_none()
@@ -513,102 +526,6 @@ static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
 /// every build (portable, AVX2, AVX-512), and the lanes are summed in order
 /// at the end, so all builds agree to the bit.
 const LANES: usize = 8;
-
-/// The shell score with AVX2 intrinsics: eight points per step, the same
-/// operations in the same order as [`shell_score_kernel`] (no fused
-/// multiply-add). The tail (fewer than eight points) runs the portable lanes.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn shell_score_avx2(
-    p: &LocalPoints,
-    k: &ShellConsts,
-    start: Vec3,
-    dir: Vec3,
-    core_weight: f32,
-) -> (f32, u32) {
-    use std::arch::x86_64::*;
-    let n = p.score_len();
-    let full = n / LANES * LANES;
-    let mut score = [0f32; LANES];
-    let mut count = [0u32; LANES];
-    {
-        let set = _mm256_set1_ps;
-        let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
-        let (sx, sy, sz) = (set(start.x), set(start.y), set(start.z));
-        let (sd, s2, two) = (set(k.sd), set(k.s2), set(2.0));
-        let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(k.len), set(k.r));
-        let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
-        let cw = set(core_weight);
-        let reach2 = set(k.outer2.max(k.inner2).max(k.eq8));
-        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
-        // Eight points from `i`: their score terms and eq 8 counts (true
-        // lanes all ones), or None when all eight lie outside every radius
-        // (they would add exactly +0: skipped, as most chunks of a probe).
-        let eight = |i: usize| -> Option<(__m256, __m256)> {
-            // SAFETY: i + 8 <= full <= the length of every array read.
-            let (x, y, z, d2, wt) = unsafe {
-                (
-                    _mm256_loadu_ps(p.x.as_ptr().add(i)),
-                    _mm256_loadu_ps(p.y.as_ptr().add(i)),
-                    _mm256_loadu_ps(p.z.as_ptr().add(i)),
-                    _mm256_loadu_ps(p.d2.as_ptr().add(i)),
-                    _mm256_loadu_ps(p.w.as_ptr().add(i)),
-                )
-            };
-            let pd = _mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(x, dx), _mm256_mul_ps(y, dy)),
-                _mm256_mul_ps(z, dz),
-            );
-            let ps = _mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(x, sx), _mm256_mul_ps(y, sy)),
-                _mm256_mul_ps(z, sz),
-            );
-            let t = _mm256_sub_ps(pd, sd);
-            let q2 = _mm256_add_ps(_mm256_sub_ps(d2, _mm256_mul_ps(two, ps)), s2);
-            let perp2 = _mm256_max_ps(_mm256_sub_ps(q2, _mm256_mul_ps(t, t)), zero);
-            let along = _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(t, zero),
-                _mm256_cmp_ps::<_CMP_LE_OQ>(t, lenv),
-            );
-            let reach = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, reach2));
-            if _mm256_movemask_ps(reach) == 0 {
-                return None;
-            }
-            let perp = _mm256_sqrt_ps(perp2);
-            let off = _mm256_and_ps(_mm256_sub_ps(perp, rv), abs_mask);
-            let near = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(off, inv_w)), zero);
-            let in_shell = _mm256_and_ps(
-                along,
-                _mm256_and_ps(
-                    _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, outer2),
-                    _mm256_cmp_ps::<_CMP_GE_OQ>(perp2, inner2),
-                ),
-            );
-            let deep = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LT_OQ>(perp2, inner2));
-            let term = _mm256_sub_ps(_mm256_and_ps(in_shell, near), _mm256_and_ps(deep, cw));
-            let counted = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, eq8));
-            Some((_mm256_mul_ps(wt, term), counted))
-        };
-        let mut acc = zero;
-        let mut cnt = _mm256_setzero_si256();
-        let mut i = 0;
-        while i < full {
-            // A true lane is all ones (−1): subtracting it counts one.
-            if let Some((t, c)) = eight(i) {
-                acc = _mm256_add_ps(acc, t);
-                cnt = _mm256_sub_epi32(cnt, _mm256_castps_si256(c));
-            }
-            i += LANES;
-        }
-        // SAFETY: both arrays hold eight lanes, the width of the stores.
-        unsafe {
-            _mm256_storeu_ps(score.as_mut_ptr(), acc);
-            _mm256_storeu_si256(count.as_mut_ptr().cast(), cnt);
-        }
-    }
-    k.tail(p, full, n, dir, start, core_weight, &mut score, &mut count);
-    (score.iter().sum(), count.iter().sum())
-}
 
 /// The per-call constants of the shell score.
 struct ShellConsts {
@@ -792,6 +709,12 @@ impl LocalPoints {
             unsafe { avx512::select_near_segment(self, a, seg, inv_len2, lim2, out) };
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if *AVX2 {
+            // SAFETY: AVX2 was detected on this CPU (see `AVX2`).
+            unsafe { avx2::select_near_segment(self, a, seg, inv_len2, lim2, out) };
+            return;
+        }
         self.select_portable(a, seg, inv_len2, lim2, out);
     }
 
@@ -813,6 +736,59 @@ impl LocalPoints {
             m += ((q - seg * t).length_squared() <= lim2) as usize;
         }
         out.truncate(m);
+    }
+
+    /// The selection's points `from..` one at a time, after a SIMD build's
+    /// whole steps.
+    #[cfg(target_arch = "x86_64")]
+    fn select_tail(
+        &self,
+        from: usize,
+        a: Vec3,
+        seg: Vec3,
+        inv_len2: f32,
+        lim2: f32,
+        out: &mut LocalPoints,
+    ) {
+        for j in from..self.len() {
+            let q = Vec3::new(self.x[j], self.y[j], self.z[j]) - a;
+            let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
+            if (q - seg * t).length_squared() <= lim2 {
+                out.push_from(self, j);
+            }
+        }
+    }
+
+    /// Reserves room for `extra` more points plus one full store of `lanes`
+    /// (a SIMD selection writes whole vectors into the spare capacity).
+    #[cfg(target_arch = "x86_64")]
+    fn reserve_lanes(&mut self, extra: usize, lanes: usize) {
+        let n = extra + lanes;
+        self.x.reserve(n);
+        self.y.reserve(n);
+        self.z.reserve(n);
+        self.d2.reserve(n);
+        self.w.reserve(n);
+        self.idx.reserve(n);
+    }
+
+    /// Sets every array's length to `m`.
+    ///
+    /// # Safety
+    /// The first `m` elements of every array are initialised, and `m` is
+    /// within each array's capacity.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn set_len_all(&mut self, m: usize) {
+        // SAFETY: the caller initialised the first `m` elements, within
+        // each array's capacity.
+        unsafe {
+            self.x.set_len(m);
+            self.y.set_len(m);
+            self.z.set_len(m);
+            self.d2.set_len(m);
+            self.w.set_len(m);
+            self.idx.set_len(m);
+        }
     }
 
     fn clear_for(&mut self, anchor: Vec3) {
@@ -937,7 +913,7 @@ mod tests {
                         && std::arch::is_x86_feature_detected!("fma")
                     {
                         // SAFETY: AVX2 and FMA were detected just above.
-                        let simd = unsafe { shell_score_avx2(&l, &k, s, d, 2.0) };
+                        let simd = unsafe { avx2::shell_score(&l, &k, s, d, 2.0, None) };
                         assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "avx2 n {n}");
                         assert_eq!(portable.1, simd.1, "avx2 n {n}");
                     }
@@ -993,6 +969,13 @@ mod tests {
                     let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0, Some(&bounds)) };
                     assert_eq!(full.0.to_bits(), simd.0.to_bits(), "avx512 n {n}");
                     assert_eq!(full.1, simd.1, "avx512 n {n}");
+                }
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 was detected just above.
+                    let simd = unsafe { avx2::shell_score(&l, &k, s, d, 2.0, Some(&bounds)) };
+                    assert_eq!(full.0.to_bits(), simd.0.to_bits(), "avx2 n {n}");
+                    assert_eq!(full.1, simd.1, "avx2 n {n}");
                 }
                 skipped += (0..bounds.chunks)
                     .filter(|&c| {
@@ -1061,6 +1044,15 @@ mod tests {
                     &mut slow,
                 );
                 assert_eq!(fast, slow, "n {n}");
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    let mut simd = LocalPoints::default();
+                    simd.clear_for(l.anchor);
+                    let inv = 1.0 / seg.length_squared().max(1e-9);
+                    // SAFETY: AVX2 was detected just above.
+                    unsafe { avx2::select_near_segment(&l, a, seg, inv, lim * lim, &mut simd) };
+                    assert_eq!(simd, slow, "avx2 n {n}");
+                }
                 // And it is the capsule: brute force over the points.
                 let expect = l
                     .points()
@@ -1094,6 +1086,14 @@ mod tests {
                 l.claim_cylinder(s, d, len, r, &mut fast);
                 l.claim_portable(0, s, d, len, r * r, &mut slow);
                 assert_eq!(fast, slow, "n {n}");
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    let mut simd = vec![0u8; n];
+                    // SAFETY: AVX2 was detected just above.
+                    let from = unsafe { avx2::claim_cylinder(&l, s, d, len, r * r, &mut simd) };
+                    l.claim_portable(from, s, d, len, r * r, &mut simd);
+                    assert_eq!(simd, slow, "avx2 n {n}");
+                }
                 // And they are the points in the cylinder.
                 let inside_by = |p: Vec3, e: f32| {
                     let q = p - l.anchor - s;
@@ -1120,6 +1120,94 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The capsule gather's SIMD builds keep the points, weights and indices
+    /// the portable loop keeps, in order, with the stride's countdown carried
+    /// across runs; every build this CPU has is checked.
+    #[test]
+    fn every_build_of_the_capsule_gather_keeps_the_same_points() {
+        let mut rng = voxcap_core::rng::Rng::new(21);
+        let mut kept = 0;
+        for n in [0, 1, 7, 8, 9, 15, 16, 17, 100, 3000] {
+            let (pts, _) = cloud(n as u64 + 60, n);
+            let claims: Vec<u8> = (0..n + 3)
+                .map(|_| (rng.range(0.0, 1.0) < 0.3) as u8)
+                .collect();
+            for k in 0..30 {
+                let a = rand_vec(&mut rng, -150.0, 150.0);
+                let seg = rand_dir(&mut rng) * rng.range(0.0, 300.0) as f32;
+                let lim = rng.range(20.0, 200.0) as f32;
+                let torso = (k % 2 == 0).then(|| {
+                    let axis = rand_dir(&mut rng);
+                    let across = axis.any_orthonormal_vector();
+                    Section {
+                        start: a - axis * 100.0,
+                        axis,
+                        across: across / 160.0,
+                        depth: axis.cross(across) / 100.0,
+                    }
+                });
+                let g = GatherConsts {
+                    anchor: rand_vec(&mut rng, -50.0, 50.0),
+                    r2: (rng.range(100.0, 400.0) as f32).powi(2),
+                    cap: Capsule {
+                        a,
+                        seg,
+                        inv_len2: 1.0 / seg.length_squared().max(1e-9),
+                        lim2: lim * lim,
+                        torso,
+                    },
+                    stride: if k % 3 == 0 { 3 } else { 1 },
+                    claimed_weight: 0.25,
+                };
+                // Claims short of the points on some calls.
+                let claims = if k % 5 == 4 {
+                    &claims[..n / 2]
+                } else {
+                    &claims[..]
+                };
+                let runs = [(0, &pts[..n / 3]), (n / 3, &pts[n / 3..])];
+                let mut slow = LocalPoints::default();
+                slow.clear_for(g.anchor);
+                let mut slow_left = g.stride;
+                for (first, run) in runs {
+                    for (i, p) in run.iter().enumerate() {
+                        slow.gather_one(first + i, *p, &g, claims, &mut slow_left);
+                    }
+                }
+                kept += slow.len();
+                #[cfg(target_arch = "x86_64")]
+                {
+                    type Run =
+                        fn(&mut LocalPoints, usize, &[Vec3], &GatherConsts, &[u8], &mut usize);
+                    let mut builds: Vec<(&str, Run)> = Vec::new();
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        // SAFETY: AVX2 was detected just above.
+                        builds.push(("avx2", |o, f, p, g, c, l| unsafe {
+                            avx2::gather_run(o, f, p, g, c, l)
+                        }));
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: AVX-512F was detected just above.
+                        builds.push(("avx512", |o, f, p, g, c, l| unsafe {
+                            avx512::gather_run(o, f, p, g, c, l)
+                        }));
+                    }
+                    for (name, run_fn) in builds {
+                        let mut fast = LocalPoints::default();
+                        fast.clear_for(g.anchor);
+                        let mut left = g.stride;
+                        for (first, run) in runs {
+                            run_fn(&mut fast, first, run, &g, claims, &mut left);
+                        }
+                        assert_eq!(fast, slow, "{name} n {n} call {k}");
+                        assert_eq!(left, slow_left, "{name} n {n} call {k}");
+                    }
+                }
+            }
+        }
+        assert!(kept > 1_000, "the capsules keep points: {kept}");
     }
 
     #[test]

@@ -30,34 +30,6 @@ fn deinterleave_indices(c: usize) -> ([i32; 16], [i32; 16]) {
     (first, second)
 }
 
-/// Reserves room for `extra` more points plus one full compressed store.
-fn reserve(p: &mut LocalPoints, extra: usize) {
-    let n = extra + 16;
-    p.x.reserve(n);
-    p.y.reserve(n);
-    p.z.reserve(n);
-    p.d2.reserve(n);
-    p.w.reserve(n);
-    p.idx.reserve(n);
-}
-
-/// Sets every array's length to `m`.
-///
-/// # Safety
-/// The first `m` elements of every array are initialised.
-unsafe fn set_len(p: &mut LocalPoints, m: usize) {
-    // SAFETY: the caller initialised the first `m` elements, and `m` is
-    // within each array's capacity (see `reserve`).
-    unsafe {
-        p.x.set_len(m);
-        p.y.set_len(m);
-        p.z.set_len(m);
-        p.d2.set_len(m);
-        p.w.set_len(m);
-        p.idx.set_len(m);
-    }
-}
-
 /// Gathers from one run of the hull's surface points (`pts`, the first at
 /// index `first` of the surface list) what [`LocalPoints::gather_capsule`]
 /// keeps; `left` is the stride countdown, carried from run to run.
@@ -71,7 +43,7 @@ pub(super) fn gather_run(
     left: &mut usize,
 ) {
     let full = pts.len() / 16 * 16;
-    reserve(out, full);
+    out.reserve_lanes(full, 16);
     let mut m = out.x.len();
     let set = _mm512_set1_ps;
     let (ix, jx) = deinterleave_indices(0);
@@ -196,7 +168,7 @@ pub(super) fn gather_run(
             unsafe { _mm512_loadu_ps(w.as_ptr()) }
         };
         let idx = _mm512_add_epi32(_mm512_set1_epi32(gi as i32), lane);
-        // SAFETY: `reserve` left room for len + full + 16 elements and
+        // SAFETY: `reserve_lanes` left room for len + full + 16 elements and
         // m <= len + i, so the 16 lanes stored at m are within capacity.
         unsafe { store(out, m, keep, [qx, qy, qz, d2, w], idx) };
         m += keep.count_ones() as usize;
@@ -204,7 +176,7 @@ pub(super) fn gather_run(
     }
     // SAFETY: every element below m was written by a compressed store
     // (only its kept lanes count) or was there before.
-    unsafe { set_len(out, m) };
+    unsafe { out.set_len_all(m) };
     for (j, p) in pts.iter().enumerate().skip(full) {
         out.gather_one(first + j, *p, k, claims, left);
     }
@@ -230,7 +202,7 @@ pub(super) fn select_near_segment(
             && src.idx.len() == n
     );
     let full = n / 16 * 16;
-    reserve(out, full);
+    out.reserve_lanes(full, 16);
     let mut m = out.x.len();
     let set = _mm512_set1_ps;
     let (ax, ay, az) = (set(a.x), set(a.y), set(a.z));
@@ -270,14 +242,8 @@ pub(super) fn select_near_segment(
         i += 16;
     }
     // SAFETY: the elements below m were written by the compressed stores.
-    unsafe { set_len(out, m) };
-    for j in full..n {
-        let q = Vec3::new(src.x[j], src.y[j], src.z[j]) - a;
-        let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
-        if (q - seg * t).length_squared() <= lim2 {
-            out.push_from(src, j);
-        }
-    }
+    unsafe { out.set_len_all(m) };
+    src.select_tail(full, a, seg, inv_len2, lim2, out);
 }
 
 /// (ax·bx + ay·by) + az·bz, the order of glam's `Vec3::dot`.
