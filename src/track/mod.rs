@@ -1029,6 +1029,9 @@ fn search_direction_in(
     let first = eval(&focus, centre, f64::NEG_INFINITY, coarse.0, coarse.1);
     let mut best = (coarse.0, coarse.1, first);
     let mut step = step0 / 2.0;
+    // A neighbour this stage has scored is not scored again.
+    let mut seen = Seen::default();
+    seen.insert([coarse.0, coarse.1, 0.0], step);
     while step >= min_step {
         // Every neighbour lies within `step` (an angle, so a longer chord
         // than any) of the best direction.
@@ -1039,6 +1042,9 @@ fn search_direction_in(
         let mut moved = false;
         for (i, k) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
             let (a, b) = (best.0 + i as f64 * step, best.1 + k as f64 * step);
+            if !seen.insert([a, b, 0.0], step) {
+                continue;
+            }
             let e = eval(&focus, centre, best.2.0, a, b);
             if e.0 > best.2.0 {
                 best = (a, b, e);
@@ -1055,6 +1061,46 @@ fn search_direction_in(
     let (alpha, beta) = cylinder_from_skeleton(theta, psi);
     let (theta, psi) = skeleton_from_cylinder(alpha, beta);
     (direction(theta, psi), best.2.1, best.2.0)
+}
+
+/// The points (a direction search's tilts `a`, `b` from the prediction in
+/// rad, or the root search's translations in mm) one hill climb has scored;
+/// past its capacity it records nothing more (a point is then scored again,
+/// as without the record). None of them beats the climb's best: each lost
+/// to it or was an earlier best it beat, so a neighbour among them (the way
+/// back after a move, a coarser level's point) need not be scored again.
+struct Seen {
+    points: [[f64; 3]; 48],
+    len: usize,
+}
+
+impl Default for Seen {
+    fn default() -> Self {
+        Self {
+            points: [[0.0; 3]; 48],
+            len: 0,
+        }
+    }
+}
+
+impl Seen {
+    /// Records `p`; false when a recorded point lies within a millionth of
+    /// `step` of it in every coordinate (the same grid point reached by
+    /// another path: the sums differ in their last bits at most).
+    fn insert(&mut self, p: [f64; 3], step: f64) -> bool {
+        let tol = step * 1e-6;
+        if self.points[..self.len]
+            .iter()
+            .any(|q| (0..3).all(|i| (q[i] - p[i]).abs() <= tol))
+        {
+            return false;
+        }
+        if self.len < self.points.len() {
+            self.points[self.len] = p;
+            self.len += 1;
+        }
+        true
+    }
 }
 
 impl Tracker {
@@ -1178,6 +1224,9 @@ impl Tracker {
         let mut delta = DVec3::ZERO;
         let mut best = root_score(self, &probes, delta);
         let mut step = self.params.root_step_mm * widen;
+        // A neighbour the climb has scored is not scored again.
+        let mut seen = Seen::default();
+        seen.insert(delta.to_array(), step);
         while step >= 1.0 {
             if step <= 4.0
                 && (!covered(centre, delta, 1.1 * step)
@@ -1199,6 +1248,9 @@ impl Tracker {
             let mut moved = false;
             for d in AXES {
                 let cand = delta + d * step;
+                if !seen.insert(cand.to_array(), step) {
+                    continue;
+                }
                 let on = if covered(centre, cand, 0.0) {
                     &focus
                 } else {
@@ -2027,11 +2079,14 @@ impl Tracker {
         let mut step = (reach / 4.0).max(2.0);
         for (probe, smallest) in [(&self.sc.probe_sub, 4.0), (&self.sc.probe, 1.0)] {
             let mut best = count(probe, at);
+            // A neighbour scored on this probe is not scored again.
+            let mut seen = Seen::default();
+            seen.insert(at.to_array(), step);
             while step >= smallest {
                 let mut moved = false;
                 for d in AXES {
                     let c = at + d * step;
-                    if (c - guess).length() > reach {
+                    if (c - guess).length() > reach || !seen.insert(c.to_array(), step) {
                         continue;
                     }
                     let n = count(probe, c);
@@ -2471,9 +2526,16 @@ fn search_1d(f: impl Fn(f64) -> f64, step0: f64, min_step: f64) -> f64 {
         }
     }
     let mut step = step0 / 2.0;
+    let mut seen = Seen::default();
+    for i in -4..=4 {
+        seen.insert([i as f64 * step0, 0.0, 0.0], step);
+    }
     while step >= min_step {
         let mut moved = false;
         for x in [best.0 + step, best.0 - step] {
+            if !seen.insert([x, 0.0, 0.0], step) {
+                continue;
+            }
             let v = f(x);
             if v > best.1 {
                 best = (x, v);
@@ -2499,15 +2561,21 @@ fn search_sphere_dir(f: impl Fn(DVec3) -> f64, pred: DVec3, step0: f64, min_step
 }
 
 /// A hill climb of `f` over two angles from (0, 0): each round tries the
-/// four neighbours one `step` away, moves to the best that beats the
-/// current value, and halves the step when none does, down to `min_step`.
+/// four neighbours one `step` away (those not tried before), moves to the
+/// best that beats the current value, and halves the step when none does,
+/// down to `min_step`.
 fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64) {
     let mut best = (0.0, 0.0, f(0.0, 0.0));
     let mut step = step0;
+    let mut seen = Seen::default();
+    seen.insert([0.0; 3], step);
     while step >= min_step {
         let mut moved = false;
         for (i, k) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
             let (a, b) = (best.0 + i * step, best.1 + k * step);
+            if !seen.insert([a, b, 0.0], step) {
+                continue;
+            }
             let v = f(a, b);
             if v > best.2 {
                 best = (a, b, v);
@@ -2523,7 +2591,59 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 
 #[cfg(test)]
 mod tests {
-    use super::{checked_turn, flex_limit};
+    use super::{checked_turn, climb_2d, flex_limit, search_1d};
+
+    /// The climbs score no point twice, and reach what a climb that
+    /// rescores its old points reaches (none of them could win again).
+    #[test]
+    fn a_climb_scores_each_point_once() {
+        use std::cell::RefCell;
+        let (mut scored, mut rescoring) = (0, 0);
+        for (ca, cb) in [(0.3, -0.2), (-0.71, 0.05), (0.0, 0.0), (1.9, 1.3)] {
+            let g = |a: f64, b: f64| -((a - ca) * (a - ca) + 3.0 * (b - cb) * (b - cb));
+            let tried = RefCell::new(Vec::new());
+            let (a, b) = climb_2d(
+                |a, b| {
+                    tried.borrow_mut().push((a, b));
+                    g(a, b)
+                },
+                0.4,
+                0.01,
+            );
+            let tried = tried.into_inner();
+            for (i, p) in tried.iter().enumerate() {
+                for q in &tried[..i] {
+                    assert!(
+                        (p.0 - q.0).abs() > 1e-9 || (p.1 - q.1).abs() > 1e-9,
+                        "{p:?} scored twice"
+                    );
+                }
+            }
+            // The same climb rescoring its old points, for comparison.
+            let mut best = (0.0f64, 0.0f64, g(0.0, 0.0));
+            let (mut step, mut calls) = (0.4, 1);
+            while step >= 0.01 {
+                let mut moved = false;
+                for (i, k) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+                    let (x, y) = (best.0 + i * step, best.1 + k * step);
+                    calls += 1;
+                    if g(x, y) > best.2 {
+                        best = (x, y, g(x, y));
+                        moved = true;
+                    }
+                }
+                if !moved {
+                    step /= 2.0;
+                }
+            }
+            assert_eq!((a, b), (best.0, best.1), "optimum at ({ca}, {cb})");
+            assert!(tried.len() <= calls, "{} points vs {calls}", tried.len());
+            (scored, rescoring) = (scored + tried.len(), rescoring + calls);
+            let x = search_1d(|x| -(x - ca) * (x - ca), 0.1, 0.001);
+            assert!((x - ca).abs() < 0.002, "1-d optimum {x} for {ca}");
+        }
+        assert!(scored < rescoring, "{scored} points vs {rescoring}");
+    }
     use glam::DVec3;
 
     #[test]
