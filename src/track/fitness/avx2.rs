@@ -329,7 +329,6 @@ pub(super) fn shell_score(
     let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(k.len), set(k.r));
     let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
     let cw = set(core_weight);
-    let reach2 = set(k.outer2.max(k.inner2).max(k.eq8));
     let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
     let mut acc = zero;
     let mut cnt = _mm256_setzero_si256();
@@ -354,12 +353,9 @@ pub(super) fn shell_score(
             _mm256_cmp_ps::<_CMP_GE_OQ>(t, zero),
             _mm256_cmp_ps::<_CMP_LE_OQ>(t, lenv),
         );
-        // Points outside every radius add exactly +0 (a lane's sum is never
-        // −0: it starts at +0, and x + (−x) rounds to +0): skip the eight.
-        let reach = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, reach2));
-        if bits(reach) == 0 {
-            return;
-        }
+        // No test for eight points all out of reach (as the AVX-512 build
+        // has): on the probes of a search, its branch mispredicted more than
+        // it saved (bench median 14.6 → 14.0 ms, AMD EPYC).
         let perp = _mm256_sqrt_ps(perp2);
         let off = _mm256_and_ps(_mm256_sub_ps(perp, rv), abs_mask);
         let near = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(off, inv_w)), zero);
@@ -386,7 +382,8 @@ pub(super) fn shell_score(
         Some(b) => {
             // Eight chunk spheres per test: visit the chunks whose sphere
             // reaches within the widest radius (plus slack) of the axis
-            // segment, in order; the others add exactly +0. Past the last
+            // segment, in order; the others add exactly +0 (a lane's sum is
+            // never −0: it starts at +0, and x + (−x) rounds to +0). Past the last
             // whole chunk, up to eight points remain for the eight-lane step.
             assert!(b.chunks * CHUNK <= full && b.cx.len() >= b.chunks.div_ceil(8) * 8);
             assert!(
