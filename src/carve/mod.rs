@@ -1181,14 +1181,21 @@ impl Hull {
                     }
                     continue;
                 };
+                if self.block_start[row + x0] == self.block_start[row + x1 + 1] {
+                    continue; // no point in the row's blocks
+                }
                 let (cy, cz) = (centre_of(by, 1), centre_of(bz, 2));
-                // Runs of consecutive kept blocks go to `f` as one slice.
+                // Runs of consecutive kept blocks go to `f` as one slice. An
+                // empty block needs no test: it joins a run (adding no point).
                 let mut run: Option<usize> = None;
                 for bx in x0..=x1 + 1 {
                     let keep = bx <= x1 && {
-                        let q = Vec3::new(centre_of(bx, 0), cy, cz) - a;
-                        let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
-                        (q - seg * t).length_squared() <= reach2
+                        let empty = self.block_start[row + bx] == self.block_start[row + bx + 1];
+                        empty || {
+                            let q = Vec3::new(centre_of(bx, 0), cy, cz) - a;
+                            let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
+                            (q - seg * t).length_squared() <= reach2
+                        }
                     };
                     match (keep, run) {
                         (true, None) => run = Some(bx),
