@@ -510,10 +510,11 @@ fn a_shoulder_turned_off_its_arm_is_turned_back() {
     );
 }
 
-/// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512)
-/// keeps the points, weights and indices the closure form keeps, in the same
-/// order, on a real carved hull: capsules of every tilt, with and without
-/// the torso exclusion, every point and every third.
+/// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512,
+/// 8 with AVX2) keeps the points, weights and indices the closure form
+/// keeps, in the same order, on a real carved hull: capsules of every tilt,
+/// with and without the torso exclusion, every point and every third; and
+/// balls (`gather_ball`).
 #[test]
 fn the_capsule_gather_equals_the_closure_gather() {
     use glam::Vec3;
@@ -587,6 +588,12 @@ fn the_capsule_gather_equals_the_closure_gather() {
             },
         );
         assert_eq!(fast, slow, "capsule {k}");
+        kept += fast.len();
+        // A ball (the capsule gather with nothing excluded), as `gather` keeps it.
+        let r = lim * 2.0;
+        fast.gather_ball(&hull, a, r);
+        slow.gather(&hull, a, r, |_| false);
+        assert_eq!(fast, slow, "ball {k}");
         kept += fast.len();
     }
     assert!(kept > 10_000, "the capsules held points: {kept}");

@@ -116,6 +116,21 @@ impl LocalPoints {
         self.gather_every(hull, anchor, radius, 1, exclude)
     }
 
+    /// As [`Self::gather`] with nothing excluded: the same points in the
+    /// same order, through the capsule gather's SIMD builds (a capsule of
+    /// zero length whose limit is the ball's radius).
+    pub fn gather_ball(&mut self, hull: &Hull, anchor: Vec3, radius: f32) {
+        let cap = Capsule {
+            a: anchor,
+            seg: Vec3::ZERO,
+            inv_len2: 1.0 / 1e-9,
+            lim2: radius * radius,
+            torso: None,
+        };
+        let near = (anchor, anchor, radius);
+        self.gather_capsule(hull, anchor, radius, near, 1, &[], 1.0, cap);
+    }
+
     /// As [`Self::gather`], keeping one accepted point in `stride` (a uniform
     /// subsample for coarse searches).
     pub fn gather_every(

@@ -1925,12 +1925,9 @@ impl Tracker {
         left: DVec3,
     ) -> Option<f64> {
         let (e1, e2) = basis(spine);
-        self.sc.probe.gather(
-            hull,
-            centre.as_vec3(),
-            (half_height.hypot(radius)) as f32,
-            |_| false,
-        );
+        self.sc
+            .probe
+            .gather_ball(hull, centre.as_vec3(), (half_height.hypot(radius)) as f32);
         let (mut sxx, mut sxy, mut syy, mut n) = (0.0, 0.0, 0.0, 0usize);
         for p in self.sc.probe.points() {
             let q = p.as_dvec3() - centre;
