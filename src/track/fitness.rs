@@ -484,12 +484,23 @@ impl LocalPoints {
         let n = self.len() / CHUNK * CHUNK;
         out.chunks = n / CHUNK;
         for c in (0..n).step_by(CHUNK) {
-            let pts = (c..c + CHUNK).map(|i| Vec3::new(self.x[i], self.y[i], self.z[i]));
-            let (lo, hi) = pts
-                .clone()
-                .fold((Vec3::MAX, Vec3::MIN), |(lo, hi), p| (lo.min(p), hi.max(p)));
-            let centre = (lo + hi) * 0.5;
-            let radius = pts.map(|p| p.distance(centre)).fold(0.0f32, f32::max);
+            let (xs, ys, zs) = (
+                &self.x[c..c + CHUNK],
+                &self.y[c..c + CHUNK],
+                &self.z[c..c + CHUNK],
+            );
+            let lo_hi = |v: &[f32]| {
+                v.iter()
+                    .fold((f32::MAX, f32::MIN), |(lo, hi), &x| (lo.min(x), hi.max(x)))
+            };
+            let ((x0, x1), (y0, y1), (z0, z1)) = (lo_hi(xs), lo_hi(ys), lo_hi(zs));
+            let centre = (Vec3::new(x0, y0, z0) + Vec3::new(x1, y1, z1)) * 0.5;
+            // The farthest point's distance: one square root of the largest
+            // square (the root is monotone, so the same value).
+            let far2 = (0..CHUNK)
+                .map(|i| (Vec3::new(xs[i], ys[i], zs[i]) - centre).length_squared())
+                .fold(0.0f32, f32::max);
+            let radius = far2.sqrt();
             out.cx.push(centre.x);
             out.cy.push(centre.y);
             out.cz.push(centre.z);
