@@ -483,6 +483,19 @@ impl LocalPoints {
         }
         let n = self.len() / CHUNK * CHUNK;
         out.chunks = n / CHUNK;
+        #[cfg(target_arch = "x86_64")]
+        if *AVX2 {
+            // SAFETY: AVX2 was detected on this CPU (see `AVX2`).
+            unsafe { avx2::bound_chunks(self, n, out) };
+            out.pad();
+            return;
+        }
+        self.bound_chunks_portable(n, out);
+        out.pad();
+    }
+
+    /// [`Self::bound_chunks`]'s loop over the first `n` points (whole chunks).
+    fn bound_chunks_portable(&self, n: usize, out: &mut ChunkBounds) {
         for c in (0..n).step_by(CHUNK) {
             let (xs, ys, zs) = (
                 &self.x[c..c + CHUNK],
@@ -506,13 +519,18 @@ impl LocalPoints {
             out.cz.push(centre.z);
             out.cr.push(radius);
         }
-        // Padding to whole groups of 16: spheres of radius 0 too far to
-        // reach any cylinder (and never visited: past `chunks`).
-        while !out.cx.len().is_multiple_of(16) {
-            out.cx.push(1e9);
-            out.cy.push(1e9);
-            out.cz.push(1e9);
-            out.cr.push(0.0);
+    }
+}
+
+impl ChunkBounds {
+    /// Pads to whole groups of 16: spheres of radius 0 too far to reach any
+    /// cylinder (and never visited: past `chunks`).
+    fn pad(&mut self) {
+        while !self.cx.len().is_multiple_of(16) {
+            self.cx.push(1e9);
+            self.cy.push(1e9);
+            self.cz.push(1e9);
+            self.cr.push(0.0);
         }
     }
 }
@@ -1234,6 +1252,36 @@ mod tests {
             }
         }
         assert!(kept > 1_000, "the capsules keep points: {kept}");
+    }
+
+    #[test]
+    fn every_build_of_the_chunk_bounds_agrees_to_the_bit() {
+        for n in [0, 15, 16, 17, 40, 1000, 5000] {
+            let l = block_sorted_cloud(n as u64 + 90, n);
+            let mut fast = ChunkBounds::default();
+            l.bound_chunks(&mut fast);
+            let mut slow = ChunkBounds::default();
+            l.bound_chunks_portable(n / CHUNK * CHUNK, &mut slow);
+            slow.pad();
+            assert_eq!(fast.chunks, n / CHUNK);
+            for (f, s) in [
+                (&fast.cx, &slow.cx),
+                (&fast.cy, &slow.cy),
+                (&fast.cz, &slow.cz),
+                (&fast.cr, &slow.cr),
+            ] {
+                let bits = |v: &Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(f), bits(s), "n {n}");
+            }
+            // Each sphere holds its chunk's points.
+            for c in 0..fast.chunks {
+                let centre = Vec3::new(fast.cx[c], fast.cy[c], fast.cz[c]);
+                for i in c * CHUNK..(c + 1) * CHUNK {
+                    let p = Vec3::new(l.x[i], l.y[i], l.z[i]);
+                    assert!(p.distance(centre) <= fast.cr[c] * (1.0 + 1e-6));
+                }
+            }
+        }
     }
 
     #[test]

@@ -504,3 +504,63 @@ pub(super) fn claim_cylinder(
     }
     full
 }
+
+/// [`LocalPoints::bound_chunks`]'s loop over the first `n` points (whole
+/// chunks of 16): the same spheres to the bit (minima and maxima are exact
+/// in any order; the squares summed in glam's order, one root of the
+/// largest).
+#[target_feature(enable = "avx2")]
+pub(super) fn bound_chunks(p: &LocalPoints, n: usize, out: &mut ChunkBounds) {
+    assert!(n.is_multiple_of(CHUNK) && n <= p.x.len() && n <= p.y.len() && n <= p.z.len());
+    // The lanes' minimum and maximum, in lane 0.
+    let hmin = |v: __m256| {
+        let m = _mm_min_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let m = _mm_min_ps(m, _mm_movehl_ps(m, m));
+        _mm_cvtss_f32(_mm_min_ss(m, _mm_shuffle_ps::<1>(m, m)))
+    };
+    let hmax = |v: __m256| {
+        let m = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+        _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps::<1>(m, m)))
+    };
+    for c in (0..n).step_by(CHUNK) {
+        // SAFETY: c + 16 <= n <= the length of x, y and z (asserted).
+        let load = |v: &Vec<f32>| unsafe {
+            (
+                _mm256_loadu_ps(v.as_ptr().add(c)),
+                _mm256_loadu_ps(v.as_ptr().add(c + 8)),
+            )
+        };
+        let (x, y, z) = (load(&p.x), load(&p.y), load(&p.z));
+        let lo = Vec3::new(
+            hmin(_mm256_min_ps(x.0, x.1)),
+            hmin(_mm256_min_ps(y.0, y.1)),
+            hmin(_mm256_min_ps(z.0, z.1)),
+        );
+        let hi = Vec3::new(
+            hmax(_mm256_max_ps(x.0, x.1)),
+            hmax(_mm256_max_ps(y.0, y.1)),
+            hmax(_mm256_max_ps(z.0, z.1)),
+        );
+        let centre = (lo + hi) * 0.5;
+        let (cx, cy, cz) = (
+            _mm256_set1_ps(centre.x),
+            _mm256_set1_ps(centre.y),
+            _mm256_set1_ps(centre.z),
+        );
+        let far2 = |x: __m256, y: __m256, z: __m256| {
+            let (dx, dy, dz) = (
+                _mm256_sub_ps(x, cx),
+                _mm256_sub_ps(y, cy),
+                _mm256_sub_ps(z, cz),
+            );
+            dot(dx, dy, dz, dx, dy, dz)
+        };
+        let d2 = _mm256_max_ps(far2(x.0, y.0, z.0), far2(x.1, y.1, z.1));
+        // The portable fold starts at 0: squares are never below it.
+        out.cx.push(centre.x);
+        out.cy.push(centre.y);
+        out.cz.push(centre.z);
+        out.cr.push(hmax(d2).max(0.0).sqrt());
+    }
+}
