@@ -51,13 +51,20 @@ pub struct Capsule {
     pub torso: Option<Section>,
 }
 
+/// The squared distance from `q` to the segment from the origin along
+/// `seg` (`inv_len2` = 1 / |seg|²): the capsule test of the gathers and
+/// selections (their SIMD builds do the same operations).
+#[inline(always)]
+fn segment_dist2(q: Vec3, seg: Vec3, inv_len2: f32) -> f32 {
+    let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
+    (q - seg * t).length_squared()
+}
+
 impl Capsule {
     /// Whether `p` lies outside the capsule or inside the torso.
     #[inline(always)]
     fn excludes(&self, p: Vec3) -> bool {
-        let q = p - self.a;
-        let t = (q.dot(self.seg) * self.inv_len2).clamp(0.0, 1.0);
-        let far = (q - self.seg * t).length_squared() > self.lim2;
+        let far = segment_dist2(p - self.a, self.seg, self.inv_len2) > self.lim2;
         far | self.torso.is_some_and(|t| t.contains(p))
     }
 }
@@ -770,14 +777,13 @@ impl LocalPoints {
         let mut m = 0usize;
         for i in 0..n {
             let q = Vec3::new(self.x[i], self.y[i], self.z[i]) - a;
-            let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
             out.x[m] = self.x[i];
             out.y[m] = self.y[i];
             out.z[m] = self.z[i];
             out.d2[m] = self.d2[i];
             out.w[m] = self.w[i];
             out.idx[m] = self.idx[i];
-            m += ((q - seg * t).length_squared() <= lim2) as usize;
+            m += (segment_dist2(q, seg, inv_len2) <= lim2) as usize;
         }
         out.truncate(m);
     }
@@ -796,8 +802,7 @@ impl LocalPoints {
     ) {
         for j in from..self.len() {
             let q = Vec3::new(self.x[j], self.y[j], self.z[j]) - a;
-            let t = (q.dot(seg) * inv_len2).clamp(0.0, 1.0);
-            if (q - seg * t).length_squared() <= lim2 {
+            if segment_dist2(q, seg, inv_len2) <= lim2 {
                 out.push_from(self, j);
             }
         }
@@ -808,11 +813,15 @@ impl LocalPoints {
     #[cfg(target_arch = "x86_64")]
     fn reserve_lanes(&mut self, extra: usize, lanes: usize) {
         let n = extra + lanes;
-        self.x.reserve(n);
-        self.y.reserve(n);
-        self.z.reserve(n);
-        self.d2.reserve(n);
-        self.w.reserve(n);
+        for v in [
+            &mut self.x,
+            &mut self.y,
+            &mut self.z,
+            &mut self.d2,
+            &mut self.w,
+        ] {
+            v.reserve(n);
+        }
         self.idx.reserve(n);
     }
 
@@ -826,11 +835,15 @@ impl LocalPoints {
         // SAFETY: the caller initialised the first `m` elements, within
         // each array's capacity.
         unsafe {
-            self.x.set_len(m);
-            self.y.set_len(m);
-            self.z.set_len(m);
-            self.d2.set_len(m);
-            self.w.set_len(m);
+            for v in [
+                &mut self.x,
+                &mut self.y,
+                &mut self.z,
+                &mut self.d2,
+                &mut self.w,
+            ] {
+                v.set_len(m);
+            }
             self.idx.set_len(m);
         }
     }

@@ -45,6 +45,26 @@ fn dot(ax: __m256, ay: __m256, az: __m256, bx: __m256, by: __m256, bz: __m256) -
     )
 }
 
+/// The squared distance from `(qx, qy, qz)` to the segment from the origin
+/// along `seg` (`inv` = 1 / |seg|²), the operations of the portable
+/// `segment_dist2`.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn segment_dist2(
+    (qx, qy, qz): (__m256, __m256, __m256),
+    (sx, sy, sz): (__m256, __m256, __m256),
+    inv: __m256,
+) -> __m256 {
+    let t = _mm256_mul_ps(dot(qx, qy, qz, sx, sy, sz), inv);
+    let t = _mm256_min_ps(_mm256_max_ps(t, _mm256_setzero_ps()), _mm256_set1_ps(1.0));
+    let (fx, fy, fz) = (
+        _mm256_sub_ps(qx, _mm256_mul_ps(sx, t)),
+        _mm256_sub_ps(qy, _mm256_mul_ps(sy, t)),
+        _mm256_sub_ps(qz, _mm256_mul_ps(sz, t)),
+    );
+    dot(fx, fy, fz, fx, fy, fz)
+}
+
 /// The eight lanes of a comparison as a bit mask (lane `l` is bit `l`).
 #[target_feature(enable = "avx2")]
 #[inline]
@@ -151,20 +171,13 @@ pub(super) fn gather_run(
         let d2 = dot(qx, qy, qz, qx, qy, qz);
         let mut keep = bits(_mm256_cmp_ps::<_CMP_NGT_UQ>(d2, r2));
         // Within the capsule.
-        let (ex, ey, ez) = (
+        let e = (
             _mm256_sub_ps(px, ax),
             _mm256_sub_ps(py, ay),
             _mm256_sub_ps(pz, az),
         );
-        let t = _mm256_mul_ps(dot(ex, ey, ez, sx, sy, sz), inv);
-        let t = _mm256_min_ps(_mm256_max_ps(t, zero), one);
-        let (fx, fy, fz) = (
-            _mm256_sub_ps(ex, _mm256_mul_ps(sx, t)),
-            _mm256_sub_ps(ey, _mm256_mul_ps(sy, t)),
-            _mm256_sub_ps(ez, _mm256_mul_ps(sz, t)),
-        );
         keep &= bits(_mm256_cmp_ps::<_CMP_NGT_UQ>(
-            dot(fx, fy, fz, fx, fy, fz),
+            segment_dist2(e, (sx, sy, sz), inv),
             lim2,
         ));
         // Outside the torso section.
@@ -266,7 +279,7 @@ pub(super) fn select_near_segment(
     let set = _mm256_set1_ps;
     let (ax, ay, az) = (set(a.x), set(a.y), set(a.z));
     let (sx, sy, sz) = (set(seg.x), set(seg.y), set(seg.z));
-    let (inv, lim, zero, one) = (set(inv_len2), set(lim2), _mm256_setzero_ps(), set(1.0));
+    let (inv, lim) = (set(inv_len2), set(lim2));
     let mut i = 0;
     while i < full {
         // SAFETY: i + 8 <= full <= n, the length of every array (asserted).
@@ -280,20 +293,13 @@ pub(super) fn select_near_segment(
                 _mm256_loadu_si256(src.idx.as_ptr().add(i).cast()),
             )
         };
-        let (qx, qy, qz) = (
+        let q = (
             _mm256_sub_ps(x, ax),
             _mm256_sub_ps(y, ay),
             _mm256_sub_ps(z, az),
         );
-        let t = _mm256_mul_ps(dot(qx, qy, qz, sx, sy, sz), inv);
-        let t = _mm256_min_ps(_mm256_max_ps(t, zero), one);
-        let (fx, fy, fz) = (
-            _mm256_sub_ps(qx, _mm256_mul_ps(sx, t)),
-            _mm256_sub_ps(qy, _mm256_mul_ps(sy, t)),
-            _mm256_sub_ps(qz, _mm256_mul_ps(sz, t)),
-        );
         let keep = bits(_mm256_cmp_ps::<_CMP_LE_OQ>(
-            dot(fx, fy, fz, fx, fy, fz),
+            segment_dist2(q, (sx, sy, sz), inv),
             lim,
         ));
         if keep != 0 {
