@@ -85,6 +85,7 @@ static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     std::env::var_os("VOXCAP_NO_AVX2").is_none()
         && std::env::var_os("VOXCAP_NO_AVX512").is_none()
         && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("fma")
 });
 
 /// Surface points near one search, relative to an anchor, structure of arrays.
@@ -463,23 +464,25 @@ impl LocalPoints {
         core_weight: f32,
         tol: f32,
     ) -> (f32, u32) {
-        let k = ShellConsts::new(start, dir, len, r, w, tol);
+        let k = ShellConsts::new(len, r, w, tol);
         #[cfg(target_arch = "x86_64")]
         {
             if *AVX512 {
-                // SAFETY: AVX-512F was detected on this CPU (see `AVX512`).
+                // SAFETY: AVX-512F and FMA were detected on this CPU (see
+                // `AVX512`).
                 return unsafe { avx512::shell_score(self, &k, start, dir, core_weight, pruned) };
             }
             if *AVX2 {
-                // SAFETY: AVX2 was detected on this CPU (see `AVX2`), which
-                // is all the `target_feature` function requires.
+                // SAFETY: AVX2 and FMA were detected on this CPU (see
+                // `AVX2`), which is all the `target_feature` function
+                // requires.
                 return unsafe { avx2::shell_score(self, &k, start, dir, core_weight, pruned) };
             }
         }
         // The portable loop scores every chunk: a scalar chunk test costs
         // about what the points it would skip do.
         let _ = pruned;
-        shell_score_kernel(self, &k, start, dir, core_weight)
+        shell_score_kernel::<PORTABLE_FUSES>(self, &k, start, dir, core_weight)
     }
 
     /// The bounding sphere of every full chunk of [`CHUNK`] points, in order
@@ -582,8 +585,6 @@ const LANES: usize = 8;
 struct ShellConsts {
     len: f32,
     r: f32,
-    s2: f32,
-    sd: f32,
     inv_w: f32,
     inner2: f32,
     outer2: f32,
@@ -594,14 +595,12 @@ struct ShellConsts {
 
 impl ShellConsts {
     #[inline(always)]
-    fn new(start: Vec3, dir: Vec3, len: f32, r: f32, w: f32, tol: f32) -> Self {
+    fn new(len: f32, r: f32, w: f32, tol: f32) -> Self {
         let inner = (r - w).max(0.0);
         let outer = r + w;
         Self {
             len,
             r,
-            s2: start.length_squared(),
-            sd: start.dot(dir),
             inv_w: 1.0 / w,
             inner2: inner * inner,
             outer2: outer * outer,
@@ -625,7 +624,7 @@ impl ShellConsts {
     /// Points `from..to` into their lanes (`i % LANES`), one at a time.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn tail(
+    fn tail<const FUSED: bool>(
         &self,
         p: &LocalPoints,
         from: usize,
@@ -637,55 +636,63 @@ impl ShellConsts {
         count: &mut [u32; LANES],
     ) {
         for i in from..to {
-            let (sc, c) = self.point(
-                p.x[i],
-                p.y[i],
-                p.z[i],
-                p.d2[i],
-                p.w[i],
-                dir,
-                start,
-                core_weight,
-            );
-            score[i % LANES] += sc;
+            let (term, c) = self.point::<FUSED>(p.x[i], p.y[i], p.z[i], dir, start, core_weight);
+            score[i % LANES] = fmadd::<FUSED>(p.w[i], term, score[i % LANES]);
             count[i % LANES] += c;
         }
     }
 
-    /// One point's score term and eq 8 count.
+    /// One point's score term (before its weight) and eq 8 count, in fused
+    /// multiply-adds (`FUSED`, as every SIMD build: then all give the same
+    /// bits) or in separate ones. `near` falls to 0 at `r ± w`, the shell's
+    /// edges, so it needs no shell test of its own; past the ends (`along`
+    /// false) a point adds +0.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn point(
+    fn point<const FUSED: bool>(
         &self,
         x: f32,
         y: f32,
         z: f32,
-        d2: f32,
-        w: f32,
         dir: Vec3,
         start: Vec3,
         core_weight: f32,
     ) -> (f32, u32) {
-        let pd = x * dir.x + y * dir.y + z * dir.z;
-        let ps = x * start.x + y * start.y + z * start.z;
-        let t = pd - self.sd;
-        let perp2 = (d2 - 2.0 * ps + self.s2 - t * t).max(0.0);
+        let (qx, qy, qz) = (x - start.x, y - start.y, z - start.z);
+        let f = fmadd::<FUSED>;
+        let t = f(qz, dir.z, f(qy, dir.y, qx * dir.x));
+        let q2 = f(qz, qz, f(qy, qy, qx * qx));
+        let perp2 = f(-t, t, q2).max(0.0);
         let along = (t >= 0.0) & (t <= self.len);
         let perp = perp2.sqrt();
-        let near = (1.0 - (perp - self.r).abs() * self.inv_w).max(0.0);
-        let in_shell = (along & (perp2 <= self.outer2) & (perp2 >= self.inner2)) as u32 as f32;
-        let deep = (along & (perp2 < self.inner2)) as u32 as f32;
-        (
-            w * (in_shell * near - deep * core_weight),
-            (along & (perp2 <= self.eq8)) as u32,
-        )
+        let near = f(-(perp - self.r).abs(), self.inv_w, 1.0).max(0.0);
+        let deep = if perp2 < self.inner2 {
+            core_weight
+        } else {
+            0.0
+        };
+        let term = if along { near - deep } else { 0.0 };
+        (term, (along & (perp2 <= self.eq8)) as u32)
     }
 }
 
-/// The shell score over [`LANES`] lanes, lane `i % LANES` summing point `i`
-/// (the order the SIMD builds keep).
+/// `a · b + c`, rounded once (`FUSED`) or twice.
 #[inline(always)]
-fn shell_score_kernel(
+fn fmadd<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FUSED { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// Whether `f32::mul_add` is one instruction in the portable build (else a
+/// library call, several times slower than a multiply and an add).
+const PORTABLE_FUSES: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
+
+/// The shell score over [`LANES`] lanes, lane `i % LANES` summing point `i`
+/// (the order the SIMD builds keep), in fused multiply-adds when `FUSED`:
+/// then its bits are the SIMD builds' (which all fuse). The portable build
+/// fuses where the CPU does it in hardware ([`PORTABLE_FUSES`]); on an
+/// x86-64 CPU without FMA its scores differ from the SIMD builds' in their
+/// last bits (the same on every run).
+#[inline(always)]
+fn shell_score_kernel<const FUSED: bool>(
     this: &LocalPoints,
     k: &ShellConsts,
     start: Vec3,
@@ -695,7 +702,7 @@ fn shell_score_kernel(
     let mut score = [0f32; LANES];
     let mut count = [0u32; LANES];
     let n = this.x.len();
-    k.tail(this, 0, n, dir, start, core_weight, &mut score, &mut count);
+    k.tail::<FUSED>(this, 0, n, dir, start, core_weight, &mut score, &mut count);
     (score.iter().sum(), count.iter().sum())
 }
 
@@ -958,12 +965,27 @@ mod tests {
                 let d = rand_dir(&mut rng);
                 let (len, r) = (rng.range(50.0, 300.0) as f32, rng.range(20.0, 120.0) as f32);
                 let w = r * 0.35;
-                let k = ShellConsts::new(s, d, len, r, w, 5.0);
-                let portable = shell_score_kernel(&l, &k, s, d, 2.0);
-                // The dispatching call: the widest build this CPU runs.
+                let k = ShellConsts::new(len, r, w, 5.0);
+                let portable = shell_score_kernel::<true>(&l, &k, s, d, 2.0);
+                // Rounded twice, the score moves in its last bits only.
+                let unfused = shell_score_kernel::<false>(&l, &k, s, d, 2.0);
+                let slack = 1e-4 * (n as f32 + 1.0);
+                assert!((unfused.0 - portable.0).abs() <= slack, "unfused n {n}");
+                assert!(unfused.1.abs_diff(portable.1) <= 1, "unfused n {n}");
+                // The dispatching call: the widest build this CPU runs, or
+                // the portable loop (fused where the CPU fuses).
                 let best = l.shell_score(s, d, len, r, w, 2.0, 5.0);
-                assert_eq!(portable.0.to_bits(), best.0.to_bits(), "n {n}");
-                assert_eq!(portable.1, best.1, "n {n}");
+                #[cfg(target_arch = "x86_64")]
+                let simd = *AVX512 || *AVX2;
+                #[cfg(not(target_arch = "x86_64"))]
+                let simd = false;
+                let expect = if simd || PORTABLE_FUSES {
+                    portable
+                } else {
+                    unfused
+                };
+                assert_eq!(expect.0.to_bits(), best.0.to_bits(), "n {n}");
+                assert_eq!(expect.1, best.1, "n {n}");
                 #[cfg(target_arch = "x86_64")]
                 {
                     if std::arch::is_x86_feature_detected!("avx2")
@@ -974,8 +996,10 @@ mod tests {
                         assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "avx2 n {n}");
                         assert_eq!(portable.1, simd.1, "avx2 n {n}");
                     }
-                    if std::arch::is_x86_feature_detected!("avx512f") {
-                        // SAFETY: AVX-512F was detected just above.
+                    if std::arch::is_x86_feature_detected!("avx512f")
+                        && std::arch::is_x86_feature_detected!("fma")
+                    {
+                        // SAFETY: AVX-512F and FMA were detected just above.
                         let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0, None) };
                         assert_eq!(portable.0.to_bits(), simd.0.to_bits(), "avx512 n {n}");
                         assert_eq!(portable.1, simd.1, "avx512 n {n}");
@@ -1019,17 +1043,24 @@ mod tests {
                 let pruned = l.shell_score_pruned(&bounds, s, d, len, r, w, 2.0, 5.0);
                 assert_eq!(full.0.to_bits(), pruned.0.to_bits(), "n {n}");
                 assert_eq!(full.1, pruned.1, "n {n}");
-                let k = ShellConsts::new(s, d, len, r, w, 5.0);
+                let k = ShellConsts::new(len, r, w, 5.0);
+                // The SIMD builds fuse (as the portable loop may not).
                 #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: AVX-512F was detected just above.
+                let full = shell_score_kernel::<true>(&l, &k, s, d, 2.0);
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: AVX-512F and FMA were detected just above.
                     let simd = unsafe { avx512::shell_score(&l, &k, s, d, 2.0, Some(&bounds)) };
                     assert_eq!(full.0.to_bits(), simd.0.to_bits(), "avx512 n {n}");
                     assert_eq!(full.1, simd.1, "avx512 n {n}");
                 }
                 #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: AVX2 was detected just above.
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: AVX2 and FMA were detected just above.
                     let simd = unsafe { avx2::shell_score(&l, &k, s, d, 2.0, Some(&bounds)) };
                     assert_eq!(full.0.to_bits(), simd.0.to_bits(), "avx2 n {n}");
                     assert_eq!(full.1, simd.1, "avx2 n {n}");
@@ -1059,7 +1090,7 @@ mod tests {
             let d = rand_dir(&mut rng);
             let (len, r) = (rng.range(20.0, 400.0) as f32, rng.range(10.0, 100.0) as f32);
             let w = r * 0.35;
-            let k = ShellConsts::new(s, d, len, r, w, 5.0);
+            let k = ShellConsts::new(len, r, w, 5.0);
             for _ in 0..20 {
                 let t = rng.range(-5.0, len as f64 + 5.0) as f32;
                 let e = rand_dir(&mut rng);
@@ -1070,8 +1101,9 @@ mod tests {
                     continue;
                 }
                 cleared += 1;
-                let (sc, c) = k.point(p.x, p.y, p.z, p.length_squared(), 1.0, d, s, 2.0);
-                assert_eq!((sc, c), (0.0, 0), "a cleared point at {p} scored");
+                let (term, c) = k.point::<true>(p.x, p.y, p.z, d, s, 2.0);
+                // +0 exactly (not −0), so a lane's sum is unchanged.
+                assert_eq!((term.to_bits(), c), (0, 0), "a cleared point at {p} scored");
             }
         }
         assert!(cleared > 30_000, "{cleared} points cleared");

@@ -315,9 +315,10 @@ pub(super) fn select_near_segment(
 }
 
 /// The shell score (see [`LocalPoints::shell_score`]), eight points per
-/// step, skipping (with `pruned`) each chunk of 16 points whose bounding
-/// sphere lies clear of the cylinder, eight spheres tested at a time.
-#[target_feature(enable = "avx2")]
+/// step in the portable loop's fused multiply-adds, skipping (with `pruned`)
+/// each chunk of 16 points whose bounding sphere lies clear of the cylinder,
+/// eight spheres tested at a time.
+#[target_feature(enable = "avx2,fma")]
 pub(super) fn shell_score(
     p: &LocalPoints,
     k: &ShellConsts,
@@ -331,9 +332,8 @@ pub(super) fn shell_score(
     let set = _mm256_set1_ps;
     let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
     let (sx, sy, sz) = (set(start.x), set(start.y), set(start.z));
-    let (sd, s2, two) = (set(k.sd), set(k.s2), set(2.0));
     let (zero, one, lenv, rv) = (_mm256_setzero_ps(), set(1.0), set(k.len), set(k.r));
-    let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
+    let (inv_w, inner2, eq8) = (set(k.inv_w), set(k.inner2), set(k.eq8));
     let cw = set(core_weight);
     let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
     let mut acc = zero;
@@ -341,20 +341,22 @@ pub(super) fn shell_score(
     // The eight points from `i` into the sums.
     let mut eight = |i: usize| {
         // SAFETY: i + 8 <= full <= the length of every array read.
-        let (x, y, z, d2, wt) = unsafe {
+        let (x, y, z, wt) = unsafe {
             (
                 _mm256_loadu_ps(p.x.as_ptr().add(i)),
                 _mm256_loadu_ps(p.y.as_ptr().add(i)),
                 _mm256_loadu_ps(p.z.as_ptr().add(i)),
-                _mm256_loadu_ps(p.d2.as_ptr().add(i)),
                 _mm256_loadu_ps(p.w.as_ptr().add(i)),
             )
         };
-        let pd = dot(x, y, z, dx, dy, dz);
-        let ps = dot(x, y, z, sx, sy, sz);
-        let t = _mm256_sub_ps(pd, sd);
-        let q2 = _mm256_add_ps(_mm256_sub_ps(d2, _mm256_mul_ps(two, ps)), s2);
-        let perp2 = _mm256_max_ps(_mm256_sub_ps(q2, _mm256_mul_ps(t, t)), zero);
+        let (qx, qy, qz) = (
+            _mm256_sub_ps(x, sx),
+            _mm256_sub_ps(y, sy),
+            _mm256_sub_ps(z, sz),
+        );
+        let t = _mm256_fmadd_ps(qz, dz, _mm256_fmadd_ps(qy, dy, _mm256_mul_ps(qx, dx)));
+        let q2 = _mm256_fmadd_ps(qz, qz, _mm256_fmadd_ps(qy, qy, _mm256_mul_ps(qx, qx)));
+        let perp2 = _mm256_max_ps(_mm256_fnmadd_ps(t, t, q2), zero);
         let along = _mm256_and_ps(
             _mm256_cmp_ps::<_CMP_GE_OQ>(t, zero),
             _mm256_cmp_ps::<_CMP_LE_OQ>(t, lenv),
@@ -364,17 +366,10 @@ pub(super) fn shell_score(
         // it saved (bench median 14.6 → 14.0 ms, AMD EPYC).
         let perp = _mm256_sqrt_ps(perp2);
         let off = _mm256_and_ps(_mm256_sub_ps(perp, rv), abs_mask);
-        let near = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(off, inv_w)), zero);
-        let in_shell = _mm256_and_ps(
-            along,
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, outer2),
-                _mm256_cmp_ps::<_CMP_GE_OQ>(perp2, inner2),
-            ),
-        );
-        let deep = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LT_OQ>(perp2, inner2));
-        let term = _mm256_sub_ps(_mm256_and_ps(in_shell, near), _mm256_and_ps(deep, cw));
-        acc = _mm256_add_ps(acc, _mm256_mul_ps(wt, term));
+        let near = _mm256_max_ps(_mm256_fnmadd_ps(off, inv_w, one), zero);
+        let deep = _mm256_and_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(perp2, inner2), cw);
+        let term = _mm256_and_ps(along, _mm256_sub_ps(near, deep));
+        acc = _mm256_fmadd_ps(wt, term, acc);
         // A true lane is all ones (−1): subtracting it counts one.
         let counted = _mm256_and_ps(along, _mm256_cmp_ps::<_CMP_LE_OQ>(perp2, eq8));
         cnt = _mm256_sub_epi32(cnt, _mm256_castps_si256(counted));
@@ -448,7 +443,7 @@ pub(super) fn shell_score(
         _mm256_storeu_ps(score.as_mut_ptr(), acc);
         _mm256_storeu_si256(count.as_mut_ptr().cast(), cnt);
     }
-    k.tail(p, full, n, dir, start, core_weight, &mut score, &mut count);
+    k.tail::<true>(p, full, n, dir, start, core_weight, &mut score, &mut count);
     (score.iter().sum(), count.iter().sum())
 }
 

@@ -283,7 +283,7 @@ unsafe fn store(out: &mut LocalPoints, m: usize, keep: __mmask16, v: [__m512; 5]
 /// step. The terms of points `i..i+8` are added to an eight-lane sum, then
 /// those of `i+8..i+16`: lane `l` sums the points `i % 8 == l` in order,
 /// as the eight-lane builds do.
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,fma")]
 pub(super) fn shell_score(
     p: &LocalPoints,
     k: &ShellConsts,
@@ -297,30 +297,32 @@ pub(super) fn shell_score(
     let set = _mm512_set1_ps;
     let (dx, dy, dz) = (set(dir.x), set(dir.y), set(dir.z));
     let (sx, sy, sz) = (set(start.x), set(start.y), set(start.z));
-    let (sd, s2, two) = (set(k.sd), set(k.s2), set(2.0));
     let (zero, one, lenv, rv) = (_mm512_setzero_ps(), set(1.0), set(k.len), set(k.r));
-    let (inv_w, inner2, outer2, eq8) = (set(k.inv_w), set(k.inner2), set(k.outer2), set(k.eq8));
+    let (inv_w, inner2, eq8) = (set(k.inv_w), set(k.inner2), set(k.eq8));
     let cw = set(core_weight);
     let reach2 = set(k.outer2.max(k.inner2).max(k.eq8));
     let mut acc = _mm256_setzero_ps();
     let mut cnt = _mm512_setzero_si512();
-    // The sixteen points from `i` into the sums.
+    // The sixteen points from `i` into the sums, in the portable loop's
+    // fused multiply-adds.
     let mut chunk = |i: usize| {
         // SAFETY: i + 16 <= full <= the length of every array read.
-        let (x, y, z, d2, wt) = unsafe {
+        let (x, y, z, wt) = unsafe {
             (
                 _mm512_loadu_ps(p.x.as_ptr().add(i)),
                 _mm512_loadu_ps(p.y.as_ptr().add(i)),
                 _mm512_loadu_ps(p.z.as_ptr().add(i)),
-                _mm512_loadu_ps(p.d2.as_ptr().add(i)),
                 _mm512_loadu_ps(p.w.as_ptr().add(i)),
             )
         };
-        let pd = dot(x, y, z, dx, dy, dz);
-        let ps = dot(x, y, z, sx, sy, sz);
-        let t = _mm512_sub_ps(pd, sd);
-        let q2 = _mm512_add_ps(_mm512_sub_ps(d2, _mm512_mul_ps(two, ps)), s2);
-        let perp2 = _mm512_max_ps(_mm512_sub_ps(q2, _mm512_mul_ps(t, t)), zero);
+        let (qx, qy, qz) = (
+            _mm512_sub_ps(x, sx),
+            _mm512_sub_ps(y, sy),
+            _mm512_sub_ps(z, sz),
+        );
+        let t = _mm512_fmadd_ps(qz, dz, _mm512_fmadd_ps(qy, dy, _mm512_mul_ps(qx, dx)));
+        let q2 = _mm512_fmadd_ps(qz, qz, _mm512_fmadd_ps(qy, qy, _mm512_mul_ps(qx, qx)));
+        let perp2 = _mm512_max_ps(_mm512_fnmadd_ps(t, t, q2), zero);
         let along =
             _mm512_cmp_ps_mask::<_CMP_GE_OQ>(t, zero) & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t, lenv);
         // Points outside every radius add exactly +0 (a lane's sum is never
@@ -330,21 +332,20 @@ pub(super) fn shell_score(
         }
         let perp = _mm512_sqrt_ps(perp2);
         let off = _mm512_abs_ps(_mm512_sub_ps(perp, rv));
-        let near = _mm512_max_ps(_mm512_sub_ps(one, _mm512_mul_ps(off, inv_w)), zero);
-        let in_shell = along
-            & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(perp2, outer2)
-            & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(perp2, inner2);
-        let deep = along & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(perp2, inner2);
-        let term = _mm512_sub_ps(
-            _mm512_maskz_mov_ps(in_shell, near),
-            _mm512_maskz_mov_ps(deep, cw),
-        );
-        let term = _mm512_mul_ps(wt, term);
-        acc = _mm256_add_ps(acc, _mm512_castps512_ps256(term));
-        acc = _mm256_add_ps(
-            acc,
+        let near = _mm512_max_ps(_mm512_fnmadd_ps(off, inv_w, one), zero);
+        let deep = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(perp2, inner2), cw);
+        let term = _mm512_maskz_sub_ps(along, near, deep);
+        // Each half into the 8-lane sums (lane i % 8, as the portable loop).
+        let (lo, hi) = (
+            _mm512_castps512_ps256(term),
             _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(term))),
         );
+        let (wlo, whi) = (
+            _mm512_castps512_ps256(wt),
+            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(wt))),
+        );
+        acc = _mm256_fmadd_ps(wlo, lo, acc);
+        acc = _mm256_fmadd_ps(whi, hi, acc);
         let counted = along & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(perp2, eq8);
         cnt = _mm512_mask_add_epi32(cnt, counted, cnt, _mm512_set1_epi32(1));
     };
@@ -416,7 +417,7 @@ pub(super) fn shell_score(
     for (l, c) in count16.iter().enumerate() {
         count[l % LANES] += c;
     }
-    k.tail(p, full, n, dir, start, core_weight, &mut score, &mut count);
+    k.tail::<true>(p, full, n, dir, start, core_weight, &mut score, &mut count);
     (score.iter().sum(), count.iter().sum())
 }
 
