@@ -140,6 +140,15 @@ pub struct TrackParams {
     /// A chain from a moved shoulder is taken only when it scores this many
     /// times the best chain from the shoulder where it was.
     pub shifted_start_margin: f64,
+    /// The right leg (fitted after the left) is re-acquired as a chain, on
+    /// the same evidence as after a collapse, when its thigh's or shank's
+    /// axis comes within this fraction of the thinner radius of the left
+    /// one's: two legs in one place. A leg that followed the other one in a
+    /// fast kick stays on its voxels with a steady score, which the collapse
+    /// tests (against the leg's own recent median) stop seeing; the true
+    /// legs' axes stay 95 mm or more apart in the CMU sessions. 0 turns
+    /// this off.
+    pub leg_overlap_fraction: f64,
     /// A limb's axis lies inside the visual hull (the hull holds the body):
     /// a candidate loses this fraction of its fit per unit of the fraction
     /// of its axis that falls outside the hull's occupied voxels.
@@ -268,6 +277,7 @@ impl Default for TrackParams {
             shoulder_check_deg: 8.0,
             shoulder_shift_deg: vec![12.0, 24.0],
             shifted_start_margin: 1.3,
+            leg_overlap_fraction: 0.5,
             max_elbow_flex_deg: 135.0,
             joint_limit_weight: 40.0,
             axis_outside_weight: 1.0,
@@ -1457,7 +1467,19 @@ impl Tracker {
             );
             s.set_dir(ankle, d);
             fitness[cs.index()] = f;
-            if (self.collapsed(ct) || self.collapsed(cs))
+            let overlap = ct == Cylinder::RThigh && {
+                let (lh, lk) = (pos.get(Joint::LHip), s.dir(Joint::LKnee));
+                let lk = lh + lk * l(Joint::LKnee);
+                let la = lk + s.dir(Joint::LAnkle) * l(Joint::LAnkle);
+                let near = |a: (DVec3, DVec3), b: (DVec3, DVec3), r: f64| {
+                    segment_distance(a, b) < self.params.leg_overlap_fraction * r
+                };
+                let (rt, rs) = (self.radius(ct), self.radius(cs));
+                let (lt, ls) = (self.radius(Cylinder::LThigh), self.radius(Cylinder::LShank));
+                near((hp, kp), (lh, lk), rt.min(lt))
+                    || near((kp, kp + d * l(ankle)), (lk, la), rs.min(ls))
+            };
+            if (self.collapsed(ct) || self.collapsed(cs) || overlap)
                 && let Some((_, u, w)) = self.recover_chain(
                     hull,
                     &[hp],
@@ -2500,6 +2522,39 @@ fn fibonacci_sphere(n: usize) -> impl Iterator<Item = DVec3> {
     })
 }
 
+/// The shortest distance between the segments `a` and `b` (each from its
+/// first point to its second; either may be a point).
+fn segment_distance(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> f64 {
+    let (u, v, w) = (a.1 - a.0, b.1 - b.0, a.0 - b.0);
+    let (uu, vv, uv, uw, vw) = (u.dot(u), v.dot(v), u.dot(v), u.dot(w), v.dot(w));
+    let tiny = 1e-12;
+    // Parameters along `a` (s) and `b` (t) of the closest points.
+    let (s, t) = if uu <= tiny && vv <= tiny {
+        (0.0, 0.0)
+    } else if uu <= tiny {
+        (0.0, (vw / vv).clamp(0.0, 1.0))
+    } else if vv <= tiny {
+        ((-uw / uu).clamp(0.0, 1.0), 0.0)
+    } else {
+        // The lines' closest points (any point of `a` when parallel), then
+        // each clamped to its segment in turn.
+        let den = uu * vv - uv * uv;
+        let s = if den > tiny * uu * vv {
+            ((uv * vw - vv * uw) / den).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let t = (uv * s + vw) / vv;
+        if (0.0..=1.0).contains(&t) {
+            (s, t)
+        } else {
+            let t = t.clamp(0.0, 1.0);
+            (((uv * t - uw) / uu).clamp(0.0, 1.0), t)
+        }
+    };
+    ((a.0 + u * s) - (b.0 + v * t)).length()
+}
+
 fn median(v: &[f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
@@ -2588,7 +2643,58 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 
 #[cfg(test)]
 mod tests {
-    use super::{checked_turn, climb_2d, flex_limit, search_1d};
+    use super::{checked_turn, climb_2d, flex_limit, search_1d, segment_distance};
+
+    /// Hand-computed cases: crossing, parallel, end to end, and a point.
+    #[test]
+    fn segment_distances_match_hand_computed_cases() {
+        let v = DVec3::new;
+        let cases = [
+            // Perpendicular, crossing over each other 5 mm apart.
+            (
+                (v(-1.0, 0.0, 0.0), v(1.0, 0.0, 0.0)),
+                (v(0.0, -1.0, 5.0), v(0.0, 1.0, 5.0)),
+                5.0,
+            ),
+            // Parallel and overlapping along their length, 3 mm apart.
+            (
+                (v(0.0, 0.0, 0.0), v(10.0, 0.0, 0.0)),
+                (v(4.0, 3.0, 0.0), v(20.0, 3.0, 0.0)),
+                3.0,
+            ),
+            // Collinear, a 2 mm gap between their ends.
+            (
+                (v(0.0, 0.0, 0.0), v(10.0, 0.0, 0.0)),
+                (v(12.0, 0.0, 0.0), v(20.0, 0.0, 0.0)),
+                2.0,
+            ),
+            // The lines cross at (20, 0, 0), beyond the first segment's
+            // end (10, 0, 0): 10 mm.
+            (
+                (v(0.0, 0.0, 0.0), v(10.0, 0.0, 0.0)),
+                (v(20.0, -5.0, 0.0), v(20.0, 5.0, 0.0)),
+                10.0,
+            ),
+            // Skew: ends (10, 0, 0) and (13, 4, 0) are nearest (3-4-5).
+            (
+                (v(0.0, 0.0, 0.0), v(10.0, 0.0, 0.0)),
+                (v(13.0, 4.0, 0.0), v(13.0, 9.0, 0.0)),
+                5.0,
+            ),
+            // A zero-length segment (a point) over the middle of the other.
+            (
+                (v(0.0, 0.0, 0.0), v(10.0, 0.0, 0.0)),
+                (v(5.0, 0.0, 7.0), v(5.0, 0.0, 7.0)),
+                7.0,
+            ),
+        ];
+        for (a, b, want) in cases {
+            for (p, q) in [(a, b), (b, a), ((a.1, a.0), b), (a, (b.1, b.0))] {
+                let got = segment_distance(p, q);
+                assert!((got - want).abs() < 1e-9, "{p:?} {q:?}: {got} for {want}");
+            }
+        }
+    }
 
     /// The climbs score no point twice, and reach what a climb that
     /// rescores its old points reaches (none of them could win again).
