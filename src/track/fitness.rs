@@ -95,8 +95,6 @@ pub struct LocalPoints {
     x: Vec<f32>,
     y: Vec<f32>,
     z: Vec<f32>,
-    /// |p − anchor|², cached.
-    d2: Vec<f32>,
     /// Weight of each point in scores (voxels another part has claimed count less).
     w: Vec<f32>,
     /// Index of each point in the hull's surface list.
@@ -182,7 +180,7 @@ impl LocalPoints {
                 if d2 > r2 || exclude(*p) {
                     continue;
                 }
-                self.keep_every(stride, &mut left, first + i, q, d2, claims, claimed_weight);
+                self.keep_every(stride, &mut left, first + i, q, claims, claimed_weight);
             }
         });
     }
@@ -248,7 +246,7 @@ impl LocalPoints {
         if d2 > k.r2 || k.cap.excludes(p) {
             return;
         }
-        self.keep_every(k.stride, left, gi, q, d2, claims, k.claimed_weight);
+        self.keep_every(k.stride, left, gi, q, claims, k.claimed_weight);
     }
 
     /// Keeps every `stride`-th accepted point (`left` counts down, no
@@ -262,7 +260,6 @@ impl LocalPoints {
         left: &mut usize,
         gi: usize,
         q: Vec3,
-        d2: f32,
         claims: &[u8],
         claimed_weight: f32,
     ) {
@@ -274,7 +271,6 @@ impl LocalPoints {
         self.x.push(q.x);
         self.y.push(q.y);
         self.z.push(q.z);
-        self.d2.push(d2);
         self.w.push(if claims.get(gi).copied().unwrap_or(0) != 0 {
             claimed_weight
         } else {
@@ -290,20 +286,13 @@ impl LocalPoints {
             .len()
             .min(self.y.len())
             .min(self.z.len())
-            .min(self.d2.len())
             .min(self.w.len())
     }
 
     /// Makes every array at least `n` long (the compaction's scratch room).
     fn grow_to(&mut self, n: usize) {
         if self.x.len() < n {
-            for v in [
-                &mut self.x,
-                &mut self.y,
-                &mut self.z,
-                &mut self.d2,
-                &mut self.w,
-            ] {
+            for v in [&mut self.x, &mut self.y, &mut self.z, &mut self.w] {
                 v.resize(n, 0.0);
             }
             self.idx.resize(n, 0);
@@ -311,13 +300,7 @@ impl LocalPoints {
     }
 
     fn truncate(&mut self, n: usize) {
-        for v in [
-            &mut self.x,
-            &mut self.y,
-            &mut self.z,
-            &mut self.d2,
-            &mut self.w,
-        ] {
+        for v in [&mut self.x, &mut self.y, &mut self.z, &mut self.w] {
             v.truncate(n);
         }
         self.idx.truncate(n);
@@ -390,13 +373,14 @@ impl LocalPoints {
         let sd = start.dot(dir);
         let mut count = 0u32;
         let n = self.x.len();
-        let (xs, ys, zs, ds) = (&self.x[..n], &self.y[..n], &self.z[..n], &self.d2[..n]);
+        let (xs, ys, zs) = (&self.x[..n], &self.y[..n], &self.z[..n]);
         for i in 0..n {
             let (x, y, z) = (xs[i], ys[i], zs[i]);
             let pd = x * dir.x + y * dir.y + z * dir.z;
             let ps = x * start.x + y * start.y + z * start.z;
             let t = pd - sd;
-            let q2 = ds[i] - 2.0 * ps + s2;
+            // |p|² as the gathers computed it when they stored it.
+            let q2 = (x * x + y * y + z * z) - 2.0 * ps + s2;
             let perp2 = q2 - t * t;
             let along = (t >= 0.0) & (t <= len);
             count += (along & (perp2 <= r2)) as u32;
@@ -745,7 +729,6 @@ impl LocalPoints {
             (&mut out.x, &self.x),
             (&mut out.y, &self.y),
             (&mut out.z, &self.z),
-            (&mut out.d2, &self.d2),
             (&mut out.w, &self.w),
         ] {
             to.extend(from.iter().step_by(k));
@@ -787,7 +770,6 @@ impl LocalPoints {
             out.x[m] = self.x[i];
             out.y[m] = self.y[i];
             out.z[m] = self.z[i];
-            out.d2[m] = self.d2[i];
             out.w[m] = self.w[i];
             out.idx[m] = self.idx[i];
             m += (segment_dist2(q, seg, inv_len2) <= lim2) as usize;
@@ -820,13 +802,7 @@ impl LocalPoints {
     #[cfg(target_arch = "x86_64")]
     fn reserve_lanes(&mut self, extra: usize, lanes: usize) {
         let n = extra + lanes;
-        for v in [
-            &mut self.x,
-            &mut self.y,
-            &mut self.z,
-            &mut self.d2,
-            &mut self.w,
-        ] {
+        for v in [&mut self.x, &mut self.y, &mut self.z, &mut self.w] {
             v.reserve(n);
         }
         self.idx.reserve(n);
@@ -842,13 +818,7 @@ impl LocalPoints {
         // SAFETY: the caller initialised the first `m` elements, within
         // each array's capacity.
         unsafe {
-            for v in [
-                &mut self.x,
-                &mut self.y,
-                &mut self.z,
-                &mut self.d2,
-                &mut self.w,
-            ] {
+            for v in [&mut self.x, &mut self.y, &mut self.z, &mut self.w] {
                 v.set_len(m);
             }
             self.idx.set_len(m);
@@ -860,7 +830,6 @@ impl LocalPoints {
         self.x.clear();
         self.y.clear();
         self.z.clear();
-        self.d2.clear();
         self.w.clear();
         self.idx.clear();
     }
@@ -870,7 +839,6 @@ impl LocalPoints {
         self.x.push(src.x[i]);
         self.y.push(src.y[i]);
         self.z.push(src.z[i]);
-        self.d2.push(src.d2[i]);
         self.w.push(src.w[i]);
         self.idx.push(src.idx[i]);
     }
@@ -891,7 +859,6 @@ mod tests {
             l.x.push(p.x);
             l.y.push(p.y);
             l.z.push(p.z);
-            l.d2.push(p.length_squared());
             l.w.push(1.0);
             l.idx.push(i as u32);
         }

@@ -91,19 +91,19 @@ fn deinterleave(v0: __m256, v1: __m256, v2: __m256) -> (__m256, __m256, __m256) 
     )
 }
 
-/// Packs the `keep` lanes of x, y, z, d2, w and idx at index `m`.
+/// Packs the `keep` lanes of x, y, z, w and idx at index `m`.
 ///
 /// # Safety
 /// Every array of `out` has capacity for at least `m + 8` elements.
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn store(out: &mut LocalPoints, m: usize, keep: u32, v: [__m256; 5], idx: __m256i) {
+unsafe fn store(out: &mut LocalPoints, m: usize, keep: u32, v: [__m256; 4], idx: __m256i) {
     // SAFETY: PACK has 256 rows of eight i32s and keep < 256 (eight lanes).
     let perm = unsafe { _mm256_loadu_si256(PACK[keep as usize & 0xff].as_ptr().cast()) };
     // SAFETY: the caller guarantees room for 8 floats (or u32s) at m in
     // every array; the permuted vectors are stored whole.
     unsafe {
-        for (dst, v) in [&mut out.x, &mut out.y, &mut out.z, &mut out.d2, &mut out.w]
+        for (dst, v) in [&mut out.x, &mut out.y, &mut out.z, &mut out.w]
             .into_iter()
             .zip(v)
         {
@@ -242,7 +242,7 @@ pub(super) fn gather_run(
         let idx = _mm256_add_epi32(_mm256_set1_epi32(gi as i32), lane);
         // SAFETY: `reserve_lanes` left room for len + full + 8 elements and
         // m <= len + i, so the 8 lanes stored at m are within capacity.
-        unsafe { store(out, m, keep, [qx, qy, qz, d2, w], idx) };
+        unsafe { store(out, m, keep, [qx, qy, qz, w], idx) };
         m += keep.count_ones() as usize;
         i += 8;
     }
@@ -266,13 +266,7 @@ pub(super) fn select_near_segment(
     out: &mut LocalPoints,
 ) {
     let n = src.len();
-    assert!(
-        src.y.len() == n
-            && src.z.len() == n
-            && src.d2.len() == n
-            && src.w.len() == n
-            && src.idx.len() == n
-    );
+    assert!(src.y.len() == n && src.z.len() == n && src.w.len() == n && src.idx.len() == n);
     let full = n / 8 * 8;
     out.reserve_lanes(full, 8);
     let mut m = out.x.len();
@@ -283,12 +277,11 @@ pub(super) fn select_near_segment(
     let mut i = 0;
     while i < full {
         // SAFETY: i + 8 <= full <= n, the length of every array (asserted).
-        let (x, y, z, d2, w, idx) = unsafe {
+        let (x, y, z, w, idx) = unsafe {
             (
                 _mm256_loadu_ps(src.x.as_ptr().add(i)),
                 _mm256_loadu_ps(src.y.as_ptr().add(i)),
                 _mm256_loadu_ps(src.z.as_ptr().add(i)),
-                _mm256_loadu_ps(src.d2.as_ptr().add(i)),
                 _mm256_loadu_ps(src.w.as_ptr().add(i)),
                 _mm256_loadu_si256(src.idx.as_ptr().add(i).cast()),
             )
@@ -304,7 +297,7 @@ pub(super) fn select_near_segment(
         ));
         if keep != 0 {
             // SAFETY: room for len + full + 8 was reserved and m <= len + i.
-            unsafe { store(out, m, keep, [x, y, z, d2, w], idx) };
+            unsafe { store(out, m, keep, [x, y, z, w], idx) };
             m += keep.count_ones() as usize;
         }
         i += 8;

@@ -170,7 +170,7 @@ pub(super) fn gather_run(
         let idx = _mm512_add_epi32(_mm512_set1_epi32(gi as i32), lane);
         // SAFETY: `reserve_lanes` left room for len + full + 16 elements and
         // m <= len + i, so the 16 lanes stored at m are within capacity.
-        unsafe { store(out, m, keep, [qx, qy, qz, d2, w], idx) };
+        unsafe { store(out, m, keep, [qx, qy, qz, w], idx) };
         m += keep.count_ones() as usize;
         i += 16;
     }
@@ -194,13 +194,7 @@ pub(super) fn select_near_segment(
     out: &mut LocalPoints,
 ) {
     let n = src.len();
-    assert!(
-        src.y.len() == n
-            && src.z.len() == n
-            && src.d2.len() == n
-            && src.w.len() == n
-            && src.idx.len() == n
-    );
+    assert!(src.y.len() == n && src.z.len() == n && src.w.len() == n && src.idx.len() == n);
     let full = n / 16 * 16;
     out.reserve_lanes(full, 16);
     let mut m = out.x.len();
@@ -211,12 +205,11 @@ pub(super) fn select_near_segment(
     let mut i = 0;
     while i < full {
         // SAFETY: i + 16 <= full <= n, the length of every array (asserted).
-        let (x, y, z, d2, w, idx) = unsafe {
+        let (x, y, z, w, idx) = unsafe {
             (
                 _mm512_loadu_ps(src.x.as_ptr().add(i)),
                 _mm512_loadu_ps(src.y.as_ptr().add(i)),
                 _mm512_loadu_ps(src.z.as_ptr().add(i)),
-                _mm512_loadu_ps(src.d2.as_ptr().add(i)),
                 _mm512_loadu_ps(src.w.as_ptr().add(i)),
                 _mm512_loadu_si512(src.idx.as_ptr().add(i).cast()),
             )
@@ -236,7 +229,7 @@ pub(super) fn select_near_segment(
         let keep = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dot(fx, fy, fz, fx, fy, fz), lim);
         if keep != 0 {
             // SAFETY: room for len + full + 16 was reserved and m <= len + i.
-            unsafe { store(out, m, keep, [x, y, z, d2, w], idx) };
+            unsafe { store(out, m, keep, [x, y, z, w], idx) };
             m += keep.count_ones() as usize;
         }
         i += 16;
@@ -256,17 +249,17 @@ fn dot(ax: __m512, ay: __m512, az: __m512, bx: __m512, by: __m512, bz: __m512) -
     )
 }
 
-/// Packs the `keep` lanes of x, y, z, d2, w and idx at index `m`.
+/// Packs the `keep` lanes of x, y, z, w and idx at index `m`.
 ///
 /// # Safety
 /// Every array of `out` has capacity for at least `m + 16` elements.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn store(out: &mut LocalPoints, m: usize, keep: __mmask16, v: [__m512; 5], idx: __m512i) {
+unsafe fn store(out: &mut LocalPoints, m: usize, keep: __mmask16, v: [__m512; 4], idx: __m512i) {
     // SAFETY: the caller guarantees room for 16 floats (or u32s) at m in
     // every array; the compressed vectors are stored whole.
     unsafe {
-        for (dst, v) in [&mut out.x, &mut out.y, &mut out.z, &mut out.d2, &mut out.w]
+        for (dst, v) in [&mut out.x, &mut out.y, &mut out.z, &mut out.w]
             .into_iter()
             .zip(v)
         {
