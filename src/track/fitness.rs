@@ -379,7 +379,8 @@ impl LocalPoints {
             let pd = x * dir.x + y * dir.y + z * dir.z;
             let ps = x * start.x + y * start.y + z * start.z;
             let t = pd - sd;
-            // |p|² as the gathers computed it when they stored it.
+            // |p|² in the order the probes' stored copy had (the counts
+            // stay those of before).
             let q2 = (x * x + y * y + z * z) - 2.0 * ps + s2;
             let perp2 = q2 - t * t;
             let along = (t >= 0.0) & (t <= len);

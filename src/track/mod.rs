@@ -1468,9 +1468,13 @@ impl Tracker {
             s.set_dir(ankle, d);
             fitness[cs.index()] = f;
             let overlap = ct == Cylinder::RThigh && {
-                let (lh, lk) = (pos.get(Joint::LHip), s.dir(Joint::LKnee));
-                let lk = lh + lk * l(Joint::LKnee);
-                let la = lk + s.dir(Joint::LAnkle) * l(Joint::LAnkle);
+                // The left leg as fitted this pass.
+                let left = s.positions(&lengths);
+                let (lh, lk, la) = (
+                    left.get(Joint::LHip),
+                    left.get(Joint::LKnee),
+                    left.get(Joint::LAnkle),
+                );
                 let near = |a: (DVec3, DVec3), b: (DVec3, DVec3), r: f64| {
                     segment_distance(a, b) < self.params.leg_overlap_fraction * r
                 };

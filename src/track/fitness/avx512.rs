@@ -249,6 +249,16 @@ fn dot(ax: __m512, ay: __m512, az: __m512, bx: __m512, by: __m512, bz: __m512) -
     )
 }
 
+/// The low and high eight lanes of `v`.
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn halves(v: __m512) -> (__m256, __m256) {
+    (
+        _mm512_castps512_ps256(v),
+        _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(v))),
+    )
+}
+
 /// Packs the `keep` lanes of x, y, z, w and idx at index `m`.
 ///
 /// # Safety
@@ -329,14 +339,7 @@ pub(super) fn shell_score(
         let deep = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(perp2, inner2), cw);
         let term = _mm512_maskz_sub_ps(along, near, deep);
         // Each half into the 8-lane sums (lane i % 8, as the portable loop).
-        let (lo, hi) = (
-            _mm512_castps512_ps256(term),
-            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(term))),
-        );
-        let (wlo, whi) = (
-            _mm512_castps512_ps256(wt),
-            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(wt))),
-        );
+        let ((lo, hi), (wlo, whi)) = (halves(term), halves(wt));
         acc = _mm256_fmadd_ps(wlo, lo, acc);
         acc = _mm256_fmadd_ps(whi, hi, acc);
         let counted = along & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(perp2, eq8);
