@@ -121,6 +121,16 @@ pub struct TrackParams {
     /// Weight of voxels another limb has explained (limbs fit in turn:
     /// legs, then arms, so a limb cannot take over another's voxels).
     pub claimed_weight: f64,
+    /// How many of a limb's latest search scores its "recent median" (the
+    /// reference of the collapse tests and re-acquisitions below) is taken
+    /// over. Each frameset searches every limb twice (the two passes), so
+    /// 150 is 75 framesets, 2.5 s at 30 Hz. Over 30 (15 framesets), a
+    /// forearm coasting on a poor fit for a dozen framesets pulled its own
+    /// median down until the collapse test no longer fired: on 32 CMU
+    /// sessions (paper16) 150 took the lost framesets from 805 to 488 and
+    /// the worst session's MPJPE from 37.0 to 29.4 mm (90: 439 and 39.3;
+    /// 60: 638 and 67.2).
+    pub limb_history_len: usize,
     /// A limb search whose eq 8 count falls under this fraction of the limb's
     /// recent median searches all directions around the joint.
     pub recover_fraction: f64,
@@ -129,8 +139,8 @@ pub struct TrackParams {
     /// fraction of its recent median is re-acquired as a whole.
     pub chain_recover_fraction: f64,
     /// So is one whose search scored under this fraction of its best of the
-    /// three framesets before: a sudden loss, which the median (over 30
-    /// framesets) would take 15 framesets to see.
+    /// three searches before: a sudden loss, which the median would take
+    /// many framesets to see.
     pub chain_drop_fraction: f64,
     /// An arm re-acquired after a collapse is also sought from its shoulder
     /// turned about the breast by each of these angles (up, down, forward,
@@ -231,6 +241,18 @@ pub struct TrackParams {
     /// voxels. 0 turns it off.
     pub flip_after: u32,
     pub flip_margin: f64,
+    /// How clearly the feet must point backwards: each foot's unit
+    /// direction's forward component under `-flip_feet_margin` (the turned
+    /// fit's two need only sum over 0). In the truth of the CMU sessions the
+    /// two feet's components never sum under 0.30 (1.1 and more in the
+    /// built-ins), and a fit facing the wrong way has both feet well
+    /// backwards. Testing only their sum under 0, lab8's jumping jacks (legs
+    /// spread, feet turned out) were turned round on sums of −0.29 and −0.39
+    /// and the turned fit, its left and right swapped, taken (the hands
+    /// 1.2 m off for five framesets); with the sum under −0.6, in CMU
+    /// 131_01's side kick (one foot misfitted at −0.59, the other at −0.27)
+    /// a wrong turn was.
+    pub flip_feet_margin: f64,
     /// The root stays inside this box (the capture volume), mm.
     pub bounds_mm: Option<(DVec3, DVec3)>,
 }
@@ -269,6 +291,7 @@ impl Default for TrackParams {
             pelvis_extension: 0.15,
             torso_top_trim: 0.04,
             claimed_weight: 0.25,
+            limb_history_len: 150,
             recover_fraction: 0.55,
             recover_directions: 400,
             chain_recover_fraction: 0.35,
@@ -297,6 +320,7 @@ impl Default for TrackParams {
             shoulder_refine_max_deg: 12.0,
             flip_after: 2,
             flip_margin: 0.95,
+            flip_feet_margin: 0.4,
             bounds_mm: None,
         }
     }
@@ -1875,7 +1899,8 @@ impl Tracker {
         // --- Facing: a fit whose feet point backwards, turned half round
         // about the spine and refitted.
         let mut flipped = false;
-        self.backwards = if feet_backwards(&s) {
+        let margin = self.params.flip_feet_margin;
+        self.backwards = if faces_backwards(&s, margin) {
             self.backwards + 1
         } else {
             0
@@ -1890,7 +1915,8 @@ impl Tracker {
             }
             let (c2, f2, h2) = self.fit_from(hull, start);
             let t2 = sum(&f2, h2);
-            if !feet_backwards(&c2) && t2 >= total * self.params.flip_margin {
+            if feet_forward(&c2).iter().sum::<f64>() > 0.0 && t2 >= total * self.params.flip_margin
+            {
                 self.flips += 1;
                 flipped = true;
                 (s, fitness, head_fitness, total) = (c2, f2, h2, t2);
@@ -2397,7 +2423,7 @@ impl Tracker {
     fn push_limb(&mut self, cyl: Cylinder, score: f64) {
         let h = &mut self.limb_history[cyl.index()];
         h.push(score);
-        if h.len() > 30 {
+        if h.len() > self.params.limb_history_len.max(1) {
             h.remove(0);
         }
     }
@@ -2507,12 +2533,19 @@ fn flex_limit(parent: DVec3, child: DVec3, max_deg: f64, weight: f64) -> f64 {
     if c < lim { weight * (lim - c) } else { 0.0 }
 }
 
-/// The feet of `s` point backwards from its pelvis (on average).
-fn feet_backwards(s: &State) -> bool {
+/// Whether both feet of `s` point backwards from its pelvis, each by more
+/// than `margin` (see [`TrackParams::flip_feet_margin`]).
+fn faces_backwards(s: &State, margin: f64) -> bool {
+    feet_forward(s).iter().all(|f| *f < -margin)
+}
+
+/// How far each foot of `s` (left, right) points forwards from its pelvis:
+/// its unit direction's forward component (−1 to 1).
+fn feet_forward(s: &State) -> [f64; 2] {
     let fwd = (s.dir(Joint::LHip) - s.dir(Joint::RHip))
         .cross(s.dir(Joint::Breast))
         .normalize_or(DVec3::X);
-    s.dir(Joint::LFoot).dot(fwd) + s.dir(Joint::RFoot).dot(fwd) < 0.0
+    [s.dir(Joint::LFoot).dot(fwd), s.dir(Joint::RFoot).dot(fwd)]
 }
 
 /// `n` directions spread evenly over the sphere (a Fibonacci lattice).
@@ -2647,7 +2680,57 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 
 #[cfg(test)]
 mod tests {
-    use super::{checked_turn, climb_2d, flex_limit, search_1d, segment_distance};
+    use super::{
+        checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, search_1d,
+        segment_distance,
+    };
+    use crate::body::State;
+    use voxcap_core::skeleton::Joint;
+
+    /// A body facing +x (left hip towards +y, spine up) whose feet point
+    /// `left` and `right` degrees from forwards, turned outwards about the
+    /// vertical.
+    fn standing(left_deg: f64, right_deg: f64) -> State {
+        let mut s = State::from_positions(&Default::default());
+        s.set_dir(Joint::Breast, DVec3::Z);
+        s.set_dir(Joint::LHip, DVec3::Y);
+        s.set_dir(Joint::RHip, -DVec3::Y);
+        let foot = |deg: f64, side: f64| {
+            let a = deg.to_radians();
+            DVec3::new(a.cos(), side * a.sin(), -0.2).normalize()
+        };
+        s.set_dir(Joint::LFoot, foot(left_deg, 1.0));
+        s.set_dir(Joint::RFoot, foot(right_deg, -1.0));
+        s
+    }
+
+    /// Feet square to the front give each a forward component of cos 0 less
+    /// the tilt; a fit facing the wrong way has both well backwards; feet
+    /// turned out past square (lab8's jumping jacks) or one foot misfitted
+    /// (a kick) are not a fit facing backwards.
+    #[test]
+    fn the_facing_test_wants_both_feet_clearly_backwards() {
+        let front = feet_forward(&standing(0.0, 0.0));
+        let tilt = 1.0 / 1.04f64.sqrt();
+        for f in front {
+            assert!((f - tilt).abs() < 1e-9, "{f}");
+        }
+        assert!(!faces_backwards(&standing(0.0, 0.0), 0.4));
+        // Turned half round: both feet at −0.98.
+        assert!(faces_backwards(&standing(180.0, 180.0), 0.4));
+        // Turned out to 107° and 115° (−0.28, −0.41): not backwards.
+        let spread = standing(107.0, 115.0);
+        let [l, r] = feet_forward(&spread);
+        assert!(
+            (l + 0.28).abs() < 0.01 && (r + 0.41).abs() < 0.01,
+            "{l} {r}"
+        );
+        assert!(!faces_backwards(&spread, 0.4));
+        // One foot kicked backwards, the other forwards.
+        assert!(!faces_backwards(&standing(0.0, 170.0), 0.4));
+        // With no margin both feet just past square would count.
+        assert!(faces_backwards(&spread, 0.0));
+    }
 
     /// Hand-computed cases: crossing, parallel, end to end, and a point.
     #[test]
