@@ -220,6 +220,17 @@ pub struct TrackParams {
     /// short neck's own, and the head followed it 150–280 mm off. 0 turns it
     /// off.
     pub neck_head_solid_weight: f64,
+    /// The neck and head follow the head found alone on the hull (the
+    /// ball whose shell holds the most surface voxels, see
+    /// [`Tracker::find_head`]): after their own searches, the neck is
+    /// re-aimed so that the head's centre lands on the found one, and that
+    /// chain is taken when its eq 8 counts (neck plus head ball) exceed the
+    /// searched chain's by this factor, within the neck's and head's limits.
+    /// The searches alone start from the prediction and climb locally: in
+    /// CMU 131_01 seed 1 (framesets 120–134, the dancer starting to crouch)
+    /// the fitted head slid 80–280 mm off, down the chest, while the head
+    /// found alone stayed within 40 mm of the truth. 0 turns it off.
+    pub head_landmark_margin: f64,
     /// The shoulders are a rigid pair for the torso's fit, but a real
     /// shoulder rises, drops and moves forward and back with its arm (in
     /// the CMU dancer's truth it drops to 64 mm below the breast). After its
@@ -316,6 +327,7 @@ impl Default for TrackParams {
             max_neck_lean_deg: 70.0,
             max_head_tilt_deg: 45.0,
             neck_head_solid_weight: 2.0,
+            head_landmark_margin: 1.2,
             shoulder_refine_step_deg: 4.0,
             shoulder_refine_max_deg: 12.0,
             flip_after: 2,
@@ -1601,7 +1613,33 @@ impl Tracker {
             self.params.min_step_deg.to_radians(),
         );
         s.set_dir(Joint::Head, hd);
-        let head_fitness = head_score(self, hd);
+        let mut head_fitness = head_score(self, hd);
+        let margin = self.params.head_landmark_margin;
+        if let Some(h) = head_axis.and(self.head_found).filter(|_| margin > 0.0) {
+            let neck_alt = neck_towards(bp, neck_dir, h, l(Joint::Neck), head_len);
+            let np_alt = bp + neck_alt * l(Joint::Neck);
+            let head_alt = (h - np_alt).normalize_or(neck_alt);
+            // Within the limits, and the found ball mostly solid.
+            let allowed = flex_limit(spine, neck_alt, max_neck, 1.0) == 0.0
+                && flex_limit(neck_alt, head_alt, max_tilt, 1.0) == 0.0
+                && ball_outside(hull, 1.0, h, head_r0) < 0.6;
+            if allowed {
+                self.gather(hull, h, h, head_r, 2.0, None);
+                let centre = h.as_vec3() - self.sc.probe.anchor;
+                let head_n = self.sc.probe.count_sphere(centre, head_r as f32);
+                let rn = self.radius(Cylinder::Neck);
+                let cw = self.params.core_weight(Cylinder::Neck);
+                self.gather(hull, bp, np_alt, rn, 2.0, None);
+                let neck_n = self.score(cw, bp, neck_alt, l(Joint::Neck), rn).1;
+                let now = fitness[Cylinder::Neck.index()] + head_fitness;
+                if (neck_n + head_n) as f64 > margin * now as f64 {
+                    s.set_dir(Joint::Neck, neck_alt);
+                    s.set_dir(Joint::Head, head_alt);
+                    fitness[Cylinder::Neck.index()] = neck_n;
+                    head_fitness = head_n;
+                }
+            }
+        }
 
         // --- Shoulders: a rigid pair about the spine, to the chest's widest
         // axis, or fitted by the upper arms when the chest is round. A large
@@ -2105,12 +2143,24 @@ impl Tracker {
         {
             return found;
         }
-        let found = self.climb_to_head(hull, guess, r, reach);
-        self.head_found = Some(found);
-        found
+        let mut found = self.climb_to_head(hull, guess, r, reach);
+        // Also from the last fitted head: a root that moved wrongly moves
+        // the guess with it, and a climb from there can stop on the chest
+        // or a shoulder. The higher shell score wins.
+        let last = self.state.positions(&self.profile.lengths).get(Joint::Head);
+        if (last - guess).length() >= 10.0 {
+            let other = self.climb_to_head(hull, last, r, reach);
+            if other.1 > found.1 {
+                found = other;
+            }
+        }
+        self.head_found = Some(found.0);
+        found.0
     }
 
-    fn climb_to_head(&mut self, hull: &Hull, guess: DVec3, r: f64, reach: f64) -> DVec3 {
+    /// The climb of [`Self::find_head`] from `guess`: the centre and its
+    /// score on the full probe.
+    fn climb_to_head(&mut self, hull: &Hull, guess: DVec3, r: f64, reach: f64) -> (DVec3, f64) {
         self.gather(hull, guess, guess, r, reach, None);
         // Voxels deep inside the ball are another part's (a hand, a
         // shoulder): the head's own surface lies on the ball's shell.
@@ -2125,6 +2175,7 @@ impl Tracker {
         };
         // Steps of 4 mm and more on the subsample, the finer on every point.
         let mut at = guess;
+        let mut last = f64::MIN;
         let mut step = (reach / 4.0).max(2.0);
         for (probe, smallest) in [(&self.sc.probe_sub, 4.0), (&self.sc.probe, 1.0)] {
             let mut best = count(probe, at);
@@ -2148,8 +2199,9 @@ impl Tracker {
                     step /= 2.0;
                 }
             }
+            last = best;
         }
-        at
+        (at, last)
     }
 
     /// How far a cylinder stops short of its child joint, mm.
@@ -2504,6 +2556,24 @@ fn best_chain_in(
     (u, f)
 }
 
+/// The neck's direction from the breast `bp` that puts the head's centre
+/// (`head_len` beyond the neck's end) on `head`: of the circle of such
+/// directions, the one nearest `neck` (the direction straight at `head`
+/// when it is out of reach).
+fn neck_towards(bp: DVec3, neck: DVec3, head: DVec3, neck_len: f64, head_len: f64) -> DVec3 {
+    let v = head - bp;
+    let dist = v.length().max(1e-6);
+    let e = v / dist;
+    // The angle at the breast between the neck and the line to the head
+    // (law of cosines), clamped where the head is out of reach.
+    let cos_a = ((neck_len * neck_len + dist * dist - head_len * head_len)
+        / (2.0 * neck_len * dist))
+        .clamp(-1.0, 1.0);
+    let sin_a = (1.0 - cos_a * cos_a).sqrt();
+    let side = (neck - e * neck.dot(e)).normalize_or(basis(e).0);
+    e * cos_a + side * sin_a
+}
+
 /// Of a girdle's measured turn `phi`, half of it and none, the one `score`
 /// rates highest; ties keep the larger turn (the measurement's).
 fn checked_turn(phi: f64, mut score: impl FnMut(f64) -> f64) -> f64 {
@@ -2681,7 +2751,7 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 #[cfg(test)]
 mod tests {
     use super::{
-        checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, search_1d,
+        checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, neck_towards, search_1d,
         segment_distance,
     };
     use crate::body::State;
@@ -2730,6 +2800,22 @@ mod tests {
         assert!(!faces_backwards(&standing(0.0, 170.0), 0.4));
         // With no margin both feet just past square would count.
         assert!(faces_backwards(&spread, 0.0));
+    }
+
+    #[test]
+    fn the_neck_towards_a_head_puts_its_centre_there() {
+        // Breast at the origin, neck 80 mm, head centre 60 mm beyond: a
+        // head 100 mm straight up is reached with the neck at cos 0.8 from
+        // the vertical (a 3-4-5 triangle), on the side the neck leans to.
+        let lean = DVec3::new(1.0, 0.0, 1.0).normalize();
+        let head = DVec3::new(0.0, 0.0, 100.0);
+        let n = neck_towards(DVec3::ZERO, lean, head, 80.0, 60.0);
+        assert!((n - DVec3::new(0.6, 0.0, 0.8)).length() < 1e-9, "{n}");
+        assert!(((head - n * 80.0).length() - 60.0).abs() < 1e-9);
+        // A head out of reach: the neck points straight at it.
+        let far = DVec3::new(0.0, 300.0, 400.0);
+        let n = neck_towards(DVec3::ZERO, lean, far, 80.0, 60.0);
+        assert!((n - DVec3::new(0.0, 0.6, 0.8)).length() < 1e-9, "{n}");
     }
 
     /// Hand-computed cases: crossing, parallel, end to end, and a point.
