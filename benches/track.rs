@@ -56,6 +56,27 @@ fn hulls() -> (Vec<Hull>, voxcap::track::init::TPoseFit) {
     (hulls, fit)
 }
 
+/// The CPU's model name, family and model (Linux's `/proc/cpuinfo`), for
+/// the printed figure: the same code reads 7 ms a frameset on one AMD EPYC
+/// and 32 ms on another (family 23 model 1, the first Zen, at 2.0 GHz).
+fn cpu_name() -> String {
+    let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else {
+        return "CPU unknown".into();
+    };
+    let field = |key: &str| {
+        info.lines()
+            .filter_map(|l| l.split_once(':'))
+            .find(|(k, _)| k.trim() == key)
+            .map(|(_, v)| v.trim().to_string())
+    };
+    format!(
+        "{}, family {} model {}",
+        field("model name").unwrap_or_else(|| "CPU unknown".into()),
+        field("cpu family").unwrap_or_else(|| "?".into()),
+        field("model").unwrap_or_else(|| "?".into()),
+    )
+}
+
 fn bench(c: &mut Criterion) {
     rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -95,12 +116,14 @@ fn bench(c: &mut Criterion) {
     all.sort_by(f64::total_cmp);
     eprintln!(
         "track per frameset over {PASSES} passes of {} framesets: median {:.1} ms, p90 {:.1} ms, \
-         max {:.1} ms; each pass's median {}",
+         max {:.1} ms; each pass's median {} ({} kernels, {})",
         timed.len(),
         all[all.len() / 2],
         all[all.len() * 9 / 10],
         all[all.len() - 1],
-        pass_medians.join(", ")
+        pass_medians.join(", "),
+        voxcap::track::fitness::kernel_build(),
+        cpu_name(),
     );
     let mut g = c.benchmark_group("track_paper16_5mm");
     g.throughput(Throughput::Elements(FRAMES as u64));

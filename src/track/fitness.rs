@@ -561,6 +561,24 @@ static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
         && std::arch::is_x86_feature_detected!("fma")
 });
 
+/// The build of the scoring and selection kernels this process runs:
+/// `"AVX-512"`, `"AVX2"` or `"portable"` (`VOXCAP_NO_AVX512=1` and
+/// `VOXCAP_NO_AVX2=1` step down). The benchmarks print it with their
+/// figures: the same code reads 7 ms a frameset in one build and 174 ms in
+/// another.
+pub fn kernel_build() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if *AVX512 {
+            return "AVX-512";
+        }
+        if *AVX2 {
+            return "AVX2";
+        }
+    }
+    "portable"
+}
+
 /// Lanes of the shell score's sums: point `i` adds to lane `i % LANES` in
 /// every build (portable, AVX2, AVX-512), and the lanes are summed in order
 /// at the end, so all builds agree to the bit.
@@ -918,6 +936,30 @@ mod tests {
             assert!(t.contains(at(h, 110.0, 65.0)), "inside the diagonal at {h}");
         }
         assert!(!t.contains(at(-1.0, 0.0, 0.0)), "below the start");
+    }
+
+    #[test]
+    fn the_kernel_build_named_is_the_widest_the_cpu_runs() {
+        let build = kernel_build();
+        #[cfg(target_arch = "x86_64")]
+        {
+            let off = |v: &str| std::env::var_os(v).is_some();
+            let fma = std::arch::is_x86_feature_detected!("fma");
+            let want = if !off("VOXCAP_NO_AVX2")
+                && !off("VOXCAP_NO_AVX512")
+                && fma
+                && std::arch::is_x86_feature_detected!("avx512f")
+            {
+                "AVX-512"
+            } else if !off("VOXCAP_NO_AVX2") && fma && std::arch::is_x86_feature_detected!("avx2") {
+                "AVX2"
+            } else {
+                "portable"
+            };
+            assert_eq!(build, want);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        assert_eq!(build, "portable");
     }
 
     #[test]
