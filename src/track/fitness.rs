@@ -564,8 +564,8 @@ static AVX2: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
 /// The build of the scoring and selection kernels this process runs:
 /// `"AVX-512"`, `"AVX2"` or `"portable"` (`VOXCAP_NO_AVX512=1` and
 /// `VOXCAP_NO_AVX2=1` step down). The benchmarks print it with their
-/// figures: the same code reads 7 ms a frameset in one build and 174 ms in
-/// another.
+/// figures: on one first-generation Zen EPYC the track bench read 26–33 ms
+/// a frameset in the AVX2 build and 174 ms in the portable one.
 pub fn kernel_build() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
