@@ -417,8 +417,11 @@ fn gige_source(
 
 fn clock_view(s: &LinkStatus) -> ClockView {
     ClockView {
-        generation: if s.running { s.generation } else { 0 },
+        // A stopped generation stays current (`stopped_us` says when it
+        // stopped): the frames of its last pulses are still on their way.
+        generation: s.generation,
         started_us: s.started_us.unwrap_or(0),
+        stopped_us: s.stopped_us,
         period_us: 1e6 / s.rate_hz.unwrap_or(30.0),
         fit: s.fit,
     }
@@ -560,7 +563,13 @@ async fn software_pulser(
         pulse = pulse.wrapping_add(1);
         let due = t0 + Duration::from_secs_f64(pulse as f64 * period_us / 1e6);
         tokio::select! {
-            _ = &mut stop => return Ok(()),
+            _ = &mut stop => {
+                status.send_modify(|s| {
+                    s.running = false;
+                    s.stopped_us = Some(now_us());
+                });
+                return Ok(());
+            }
             _ = tokio::time::sleep_until(due) => {}
         }
         let fired = now_us();
@@ -573,5 +582,32 @@ async fn software_pulser(
             let _ = t.try_send(());
         }
         status.send_modify(|s| s.last_pulse = Some(pulse));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stopped_generation_stays_current_with_its_stop_time() {
+        let mut s = LinkStatus {
+            running: true,
+            generation: 3,
+            started_us: Some(1_000),
+            rate_hz: Some(30.0),
+            ..Default::default()
+        };
+        assert_eq!(clock_view(&s).generation, 3);
+        assert_eq!(clock_view(&s).stopped_us, None);
+        s.running = false;
+        s.stopped_us = Some(9_000);
+        let v = clock_view(&s);
+        assert_eq!(
+            (v.generation, v.started_us, v.stopped_us),
+            (3, 1_000, Some(9_000))
+        );
+        // Before any `S1` there is no generation: every frame is stale.
+        assert_eq!(clock_view(&LinkStatus::default()).generation, 0);
     }
 }

@@ -73,6 +73,10 @@ pub struct ClockView {
     pub generation: u64,
     /// Host time of the start (`S1`), µs.
     pub started_us: u64,
+    /// Host time the pulses stopped (`S0`, or the trigger link lost), µs;
+    /// `None` while they run. A frame exposed after it answers no pulse of
+    /// this generation.
+    pub stopped_us: Option<u64>,
     /// Nominal period, µs.
     pub period_us: f64,
     pub fit: Option<ClockFit>,
@@ -343,6 +347,14 @@ impl PulseBarrier {
         let by_clock = (at + 0.25).floor() as i64;
         if exposure < clock.started_us as f64 || by_clock < 1 {
             // Exposed before the first pulse: a trigger from before the start.
+            self.stale(ci, &f);
+            return;
+        }
+        if clock
+            .stopped_us
+            .is_some_and(|t| exposure > t as f64 + clock.period_us / 4.0)
+        {
+            // Exposed after the pulses stopped: no pulse of this generation.
             self.stale(ci, &f);
             return;
         }

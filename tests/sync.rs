@@ -46,6 +46,7 @@ fn clock(generation: u64, started_us: u64) -> ClockView {
     ClockView {
         generation,
         started_us,
+        stopped_us: None,
         period_us: PERIOD,
         fit: Some(fit),
     }
@@ -120,6 +121,37 @@ fn every_frame_lands_on_its_pulse() {
         b.stats.resyncs, 1,
         "camera 2's counter re-anchored after the skipped trigger"
     );
+}
+
+#[test]
+fn frames_of_the_last_pulses_before_a_stop_still_land() {
+    // 4 cameras, 30 pulses, then `S0` 1 ms after pulse 30 fired: frames of
+    // pulses 29 and 30 arrive after the stop (2–9 ms after their pulse) and
+    // still belong to the generation. A frame exposed 2 periods after the
+    // stop answers no pulse of it: stale, not placed on pulse 32.
+    let start = 10_000_000u64;
+    let stop = start + (30.0 * PERIOD) as u64 + 1_000;
+    let mut ev: Vec<Event> = Vec::new();
+    for p in 1..=30u64 {
+        for c in 0..4u16 {
+            let t = start + (p as f64 * PERIOD) as u64 + 2_000 + 1_700 * c as u64;
+            ev.push((c, 300 * c as u64 + p, t, p));
+        }
+    }
+    ev.push((0, 32, start + (32.0 * PERIOD) as u64 + 2_000, 32));
+    ev.sort_by_key(|e| e.2);
+    let after_stop = ev.iter().filter(|e| e.2 > stop).count();
+    assert!(after_stop >= 4, "{after_stop} frames arrive after the stop");
+    let clk = ClockView {
+        stopped_us: Some(stop),
+        ..clock(1, start)
+    };
+    let (out, b) = run(&ev, 4, clk);
+    assert_eq!(out.len(), 30, "pulses 1..=30 and none after");
+    assert!(out.iter().all(|fs| fs.complete()), "{:?}", b.stats);
+    assert_eq!(out.last().unwrap().pulse, 30);
+    assert_eq!(b.stats.stale_frames, 1, "the frame from after the stop");
+    assert_eq!(b.stats.late_frames, 0);
 }
 
 /// 16 cameras that stamp frames with host time (like Aravis's fake camera,
@@ -369,6 +401,7 @@ fn rough_clock(generation: u64, started_us: u64) -> ClockView {
     ClockView {
         generation,
         started_us,
+        stopped_us: None,
         period_us: PERIOD,
         fit: None,
     }

@@ -106,6 +106,11 @@ pub struct LinkStatus {
     pub generation: u64,
     /// Host time the current generation's `S1` was sent, µs.
     pub started_us: Option<u64>,
+    /// Host time the pulses of the current generation stopped (`S0` sent at
+    /// shutdown, or the serial link lost), µs; `None` while they run. Frames
+    /// of pulses fired before it are still on their way and still belong to
+    /// the generation.
+    pub stopped_us: Option<u64>,
     pub rate_hz: Option<f64>,
     pub fit: Option<ClockFit>,
     /// Latest pulse number the device reported.
@@ -237,6 +242,9 @@ pub async fn run(
         )
         .await;
         status.send_modify(|s| {
+            if s.running {
+                s.stopped_us = Some(now_us());
+            }
             s.connected = false;
             s.running = false;
         });
@@ -396,6 +404,7 @@ async fn session(
             s.running = true;
             s.generation = gen_now;
             s.started_us = Some(started);
+            s.stopped_us = None;
             s.rate_hz = Some(period.rate_hz());
             s.fit = None;
             s.last_pulse = None;
