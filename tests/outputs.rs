@@ -227,11 +227,15 @@ fn a_client_that_stops_reading_delays_no_one_and_grows_no_memory() {
                 .unwrap();
         let hello = ws.next().await.unwrap().unwrap();
         assert!(hello.to_text().unwrap().contains("\"hello\""));
-        // Stop reading for 5 s; sample the server's memory meanwhile.
+        // Stop reading for 8 s (some 240 poses); sample the server's memory
+        // meanwhile. Before it is skipped, the stuck client holds the bus's
+        // 64 poses and what the kernel buffers for it (a send buffer of up
+        // to 4 MB, tcp_wmem's default, some 100 poses): in one CI run 5 s
+        // (150 poses) did not outrun that and nothing was skipped.
         tokio::time::sleep(Duration::from_secs(1)).await;
         let rss_1s = rss_kb(pid);
-        tokio::time::sleep(Duration::from_secs(4)).await;
-        let rss_5s = rss_kb(pid);
+        tokio::time::sleep(Duration::from_secs(7)).await;
+        let rss_8s = rss_kb(pid);
         // Then read what is left (until the replay ends and the server closes).
         let mut rest = Vec::new();
         while let Some(Ok(m)) = ws.next().await {
@@ -243,7 +247,7 @@ fn a_client_that_stops_reading_delays_no_one_and_grows_no_memory() {
         // (The server lingers 3 s after the end.)
         let stats: voxcap::output::StatsSnapshot =
             serde_json::from_str(&http_get(addr, "/stats").1).unwrap();
-        (reader.await.unwrap(), (rss_1s, rss_5s, stats, rest))
+        (reader.await.unwrap(), (rss_1s, rss_8s, stats, rest))
     });
     assert!(child.wait().unwrap().success());
     let poses = read_poses(&poses_path);
@@ -251,12 +255,12 @@ fn a_client_that_stops_reading_delays_no_one_and_grows_no_memory() {
     assert!(poses.len() > 150, "{} poses", poses.len());
     // The reading client got every pose, in order.
     assert_eq!(pose_pulses(&reader), want);
-    let (rss_1s, rss_5s, stats, rest) = stuck;
+    let (rss_1s, rss_8s, stats, rest) = stuck;
     // The stuck client was skipped forward, not buffered for.
     assert!(stats.skipped > 0, "{stats:?}");
     assert!(
-        rss_5s < rss_1s + 20 * 1024,
-        "RSS grew from {rss_1s} kB to {rss_5s} kB while a client was stuck"
+        rss_8s < rss_1s + 20 * 1024,
+        "RSS grew from {rss_1s} kB to {rss_8s} kB while a client was stuck"
     );
     // After it resumed it got the newest poses, ending with the last one.
     let got = pose_pulses(&rest);
