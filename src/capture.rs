@@ -564,10 +564,7 @@ async fn software_pulser(
         let due = t0 + Duration::from_secs_f64(pulse as f64 * period_us / 1e6);
         tokio::select! {
             _ = &mut stop => {
-                status.send_modify(|s| {
-                    s.running = false;
-                    s.stopped_us = Some(now_us());
-                });
+                status.send_modify(|s| s.mark_stopped(now_us()));
                 return Ok(());
             }
             _ = tokio::time::sleep_until(due) => {}
@@ -600,8 +597,7 @@ mod tests {
         };
         assert_eq!(clock_view(&s).generation, 3);
         assert_eq!(clock_view(&s).stopped_us, None);
-        s.running = false;
-        s.stopped_us = Some(9_000);
+        s.mark_stopped(9_000);
         let v = clock_view(&s);
         assert_eq!(
             (v.generation, v.started_us, v.stopped_us),

@@ -487,7 +487,8 @@ mod gige {
     fn sixteen_fake_cameras_at_648x490_record_every_pulse() {
         let _one = one_at_a_time();
         let dir = tempfile::tempdir().unwrap();
-        let (cfg, _) = gige_config_at(dir.path(), "paper16.toml", 16, Some(10.0));
+        let rate_hz = 10.0;
+        let (cfg, _) = gige_config_at(dir.path(), "paper16.toml", 16, Some(rate_hz));
         let (_room, _) = Peer::start({
             let mut c = Command::new(simcams_bin());
             c.arg("room").arg("--config").arg(&cfg);
@@ -496,7 +497,7 @@ mod gige {
         let out = dir.path().join("s");
         let report = record(&cfg, &out, &["--seconds", "12"]);
         eprintln!(
-            "16 × 648×490 raw at 10 Hz: {} framesets, {:.1} MB/s to disk (the paper's rig at 30 fps needs 152.4 MB/s)",
+            "16 × 648×490 raw at {rate_hz} Hz: {} framesets, {:.1} MB/s to disk (the paper's rig at 30 fps needs 152.4 MB/s)",
             report["framesets_written"],
             report["write_mb_s"].as_f64().unwrap_or(0.0)
         );

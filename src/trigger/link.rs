@@ -118,6 +118,17 @@ pub struct LinkStatus {
     pub firmware: Option<u8>,
 }
 
+impl LinkStatus {
+    /// The pulses stopped at host time `at_us` (`S0` sent, or the link
+    /// lost): the generation stays, with its stop time.
+    pub fn mark_stopped(&mut self, at_us: u64) {
+        if self.running {
+            self.stopped_us = Some(at_us);
+        }
+        self.running = false;
+    }
+}
+
 /// Anomalies, counted (each also logged once per episode).
 #[derive(Debug, Default)]
 pub struct LinkCounters {
@@ -242,11 +253,8 @@ pub async fn run(
         )
         .await;
         status.send_modify(|s| {
-            if s.running {
-                s.stopped_us = Some(now_us());
-            }
+            s.mark_stopped(now_us());
             s.connected = false;
-            s.running = false;
         });
         match end {
             End::Shutdown => return Ok(()),
