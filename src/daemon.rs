@@ -306,7 +306,14 @@ impl TrackStage {
             None => None,
         };
         let params = crate::replay::track_params(cfg, cfg.volume.voxel_mm);
-        let mut tracking = Tracking::new(cfg.volume.voxel_mm, profile, params);
+        let rate_hz = cfg.raw.trigger.rate_hz.unwrap_or(cfg.rig.rate_hz);
+        let release = crate::pipeline::release_framesets(cfg, rate_hz);
+        let mut tracking = Tracking::new(cfg.volume.voxel_mm, profile, params, release);
+        // The files open at the first start, with that profile's header,
+        // and stay open across releases: a later track goes on in the same
+        // files (no take is overwritten).
+        let mut header_profile: Option<crate::body::BodyProfile> = None;
+        let mut reanchors_seen = 0;
         let mut file_cfg = cfg.raw.outputs.files.clone();
         let mut files: Vec<PoseFile> = Vec::new();
         loop {
@@ -327,8 +334,8 @@ impl TrackStage {
                     .cloned()
                     .collect();
                 files = keep;
-                if let Some(t) = tracking.tracker.as_ref() {
-                    files.extend(open_files(&missing, cfg, t.profile()));
+                if let Some(p) = &header_profile {
+                    files.extend(open_files(&missing, cfg, p));
                 }
                 file_cfg = next;
             }
@@ -340,13 +347,28 @@ impl TrackStage {
                 Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
             };
             let (step, track_ms) = tracking.step(&c.hull);
+            self.metrics.tracking.publish(&tracking, &step);
             let mut latency = None;
             match step {
-                Step::WaitingForTPose => {}
+                Step::WaitingForTPose | Step::Empty => {}
                 Step::Started => {
                     let t = tracking.tracker.as_ref().expect("just started");
-                    tracing::info!(pulse = c.pulse, "tracker started from a T-pose");
-                    files = open_files(&file_cfg, cfg, t.profile());
+                    tracing::info!(
+                        pulse = c.pulse,
+                        track = tracking.starts,
+                        "tracker started from a T-pose"
+                    );
+                    if header_profile.is_none() {
+                        files = open_files(&file_cfg, cfg, t.profile());
+                        header_profile = Some(t.profile().clone());
+                    }
+                }
+                Step::Released => {
+                    tracing::info!(
+                        pulse = c.pulse,
+                        seconds = cfg.raw.track.release_after_empty_s,
+                        "the room is empty: the track ended; the next T-pose starts a new one"
+                    );
                 }
                 Step::Tracked(out) => {
                     let cams = crate::pipeline::camera_ids(&ids, c.cameras);
@@ -358,6 +380,10 @@ impl TrackStage {
                     self.metrics
                         .tracker_lost
                         .fetch_add(out.lost as u64, Ordering::Relaxed);
+                    if tracking.reanchors > reanchors_seen {
+                        reanchors_seen = tracking.reanchors;
+                        tracing::warn!(pulse = c.pulse, "the lost fit was restarted from a T-pose");
+                    }
                     files.retain_mut(|f| match f.pose(&pose) {
                         Ok(()) => true,
                         Err(e) => {
@@ -518,8 +544,8 @@ pub async fn run(
                 let alive = processed > last_processed || capture.framesets.is_empty();
                 last_processed = processed;
                 let status = format!(
-                    "STATUS={} · {:.1} fps · p99 {:.0} ms · {}/{} cameras · {} framesets dropped",
-                    h.status, h.fps, h.latency_ms.p99, h.cameras.live, h.cameras.total, h.dropped_framesets
+                    "STATUS={} · {} · {:.1} fps · p99 {:.0} ms · {}/{} cameras · {} framesets dropped",
+                    h.status, h.tracking, h.fps, h.latency_ms.p99, h.cameras.live, h.cameras.total, h.dropped_framesets
                 );
                 if alive {
                     notify.send(&format!("WATCHDOG=1\n{status}"));

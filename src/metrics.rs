@@ -45,7 +45,77 @@ pub struct PipelineMetrics {
     pub skipped_few_cameras: AtomicU64,
     /// Framesets dropped between the barrier and the pipeline (oldest first).
     pub dropped_framesets: Arc<AtomicU64>,
+    pub tracking: TrackingMetrics,
     recent: Mutex<Recent>,
+}
+
+/// The tracking stage's state and its ways back from a lost person (see
+/// [`crate::pipeline::Tracking`]).
+#[derive(Default)]
+pub struct TrackingMetrics {
+    /// [`TrackingState`] as its index.
+    state: AtomicU64,
+    pub starts: AtomicU64,
+    pub releases: AtomicU64,
+    pub reanchors: AtomicU64,
+    pub empty_framesets: AtomicU64,
+}
+
+/// What the tracking stage is doing, as `/health` names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrackingState {
+    WaitingForTPose,
+    Tracking,
+    /// Tracking, and the fit has collapsed.
+    Lost,
+    /// Tracking, and the room shows no one.
+    RoomEmpty,
+}
+
+impl TrackingState {
+    const ALL: [TrackingState; 4] = [
+        TrackingState::WaitingForTPose,
+        TrackingState::Tracking,
+        TrackingState::Lost,
+        TrackingState::RoomEmpty,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackingState::WaitingForTPose => "waiting-for-t-pose",
+            TrackingState::Tracking => "tracking",
+            TrackingState::Lost => "lost",
+            TrackingState::RoomEmpty => "room-empty",
+        }
+    }
+}
+
+impl TrackingMetrics {
+    /// Copies the tracking stage's counters and state after a step that gave `step`.
+    pub fn publish(&self, t: &crate::pipeline::Tracking, step: &crate::pipeline::Step) {
+        use crate::pipeline::Step;
+        let state = match (step, &t.tracker) {
+            (_, None) => TrackingState::WaitingForTPose,
+            (Step::Empty, _) => TrackingState::RoomEmpty,
+            (_, Some(tr)) if tr.lost_frames() > 0 => TrackingState::Lost,
+            _ => TrackingState::Tracking,
+        };
+        let i = TrackingState::ALL
+            .iter()
+            .position(|s| *s == state)
+            .unwrap_or(0);
+        self.state.store(i as u64, Ordering::Relaxed);
+        self.starts.store(t.starts, Ordering::Relaxed);
+        self.releases.store(t.releases, Ordering::Relaxed);
+        self.reanchors.store(t.reanchors, Ordering::Relaxed);
+        self.empty_framesets
+            .store(t.empty_framesets, Ordering::Relaxed);
+    }
+
+    pub fn state(&self) -> TrackingState {
+        let i = self.state.load(Ordering::Relaxed) as usize;
+        TrackingState::ALL[i.min(TrackingState::ALL.len() - 1)]
+    }
 }
 
 fn push(q: &mut VecDeque<f64>, v: f64) {
@@ -163,6 +233,10 @@ pub struct Health {
     pub poses: u64,
     pub trigger_connected: Option<bool>,
     pub uptime_s: f64,
+    /// `waiting-for-t-pose`, `tracking`, `lost` (the fit has collapsed) or
+    /// `room-empty` (tracking, and no one in the room).
+    #[serde(default)]
+    pub tracking: String,
 }
 
 #[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
@@ -209,6 +283,7 @@ impl Observed {
             poses,
             trigger_connected: link_up,
             uptime_s: self.started.elapsed().as_secs_f64(),
+            tracking: self.pipeline.tracking.state().name().into(),
         }
     }
 
@@ -331,6 +406,43 @@ impl Observed {
             "counter",
             "Framesets on which the fit collapsed.",
             vec![(String::new(), ld(&p.tracker_lost) as f64)],
+        );
+        let tr = &p.tracking;
+        family(
+            "voxcap_tracks_total",
+            "counter",
+            "Tracks, by how they ended or began: started (from a T-pose), released (the room stayed empty).",
+            vec![
+                ("{event=\"started\"}".into(), ld(&tr.starts) as f64),
+                ("{event=\"released\"}".into(), ld(&tr.releases) as f64),
+            ],
+        );
+        family(
+            "voxcap_tracker_reanchors_total",
+            "counter",
+            "Collapsed fits restarted from a T-pose.",
+            vec![(String::new(), ld(&tr.reanchors) as f64)],
+        );
+        family(
+            "voxcap_empty_framesets_total",
+            "counter",
+            "Framesets that showed no one while tracking (no pose).",
+            vec![(String::new(), ld(&tr.empty_framesets) as f64)],
+        );
+        let state = tr.state();
+        family(
+            "voxcap_tracking_state",
+            "gauge",
+            "1 for the tracking stage's current state.",
+            TrackingState::ALL
+                .iter()
+                .map(|s| {
+                    (
+                        format!("{{state=\"{}\"}}", s.name()),
+                        (*s == state) as u8 as f64,
+                    )
+                })
+                .collect(),
         );
         family(
             "voxcap_pipeline_errors_total",

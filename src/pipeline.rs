@@ -27,6 +27,12 @@ pub enum Step {
     /// The tracker started on this frameset (its profile is measured).
     Started,
     Tracked(Box<TrackOutput>),
+    /// Almost no one in the room (see [`Tracking::is_empty`]): no pose; the
+    /// tracker keeps its state for when the person is back.
+    Empty,
+    /// The room stayed empty for the release time: the tracker let go of the
+    /// person, and the next T-pose starts it again.
+    Released,
 }
 
 /// Hulls in flight between reconstruction and tracking (`voxcap run` and
@@ -57,38 +63,119 @@ pub fn camera_ids(ids: &[String], mask: u64) -> Vec<String> {
         .collect()
 }
 
-/// The tracking half of a live run: starts a tracker on the first hull
-/// that shows a T-pose, then tracks every hull.
+/// The tracking half of a live run and of a replay: starts a tracker on
+/// the first hull that shows a T-pose, then tracks every hull. Two ways back
+/// from a lost person, beyond the tracker's own widened searches:
+/// - **re-anchoring**: once the fit has collapsed for [`REANCHOR_AFTER_LOST`]
+///   framesets in a row, each hull is also tried as a T-pose, and one that
+///   fits restarts the fit there (same profile: it is the same person);
+/// - **release**: a room that stays empty for `release_after` framesets (the
+///   person walked out) ends the track; the next T-pose starts a new one,
+///   with a newly measured profile unless one was given.
 pub struct Tracking {
     pub tracker: Option<Tracker>,
     voxel_mm: f64,
     profile: Option<BodyProfile>,
     params: TrackParams,
+    release_after: u32,
+    /// Empty framesets in a row.
+    empty: u32,
+    /// Surface voxels of the hull the current track started on.
+    start_voxels: usize,
+    /// Tracks started (the first, and one after each release).
+    pub starts: u64,
+    pub releases: u64,
+    /// Collapsed fits restarted from a T-pose.
+    pub reanchors: u64,
+    /// Framesets of an empty room while tracking.
+    pub empty_framesets: u64,
 }
 
+/// `[track] release_after_empty_s` in framesets at `rate_hz` (at least 1,
+/// or 0 for never).
+pub fn release_framesets(cfg: &voxcap_core::config::Config, rate_hz: f64) -> u32 {
+    let s = cfg.raw.track.release_after_empty_s;
+    if s <= 0.0 {
+        0
+    } else {
+        ((s * rate_hz).round() as u32).max(1)
+    }
+}
+
+/// Framesets in a row of a collapsed fit before each hull is also tried as
+/// a T-pose (a third of a second at 30 Hz: a short loss is the tracker's to
+/// recover, and the T-pose test costs a pass over the hull).
+pub const REANCHOR_AFTER_LOST: u32 = 10;
+
+/// A hull with fewer surface voxels than this fraction of the T-pose's the
+/// track started on shows no one (a person crouching still shows about half).
+pub const EMPTY_FRACTION: f64 = 0.1;
+
 impl Tracking {
-    pub fn new(voxel_mm: f64, profile: Option<BodyProfile>, params: TrackParams) -> Self {
+    /// `release_after`: empty framesets in a row that end a track (0: never).
+    pub fn new(
+        voxel_mm: f64,
+        profile: Option<BodyProfile>,
+        params: TrackParams,
+        release_after: u32,
+    ) -> Self {
         Self {
             tracker: None,
             voxel_mm,
             profile,
             params,
+            release_after,
+            empty: 0,
+            start_voxels: 0,
+            starts: 0,
+            releases: 0,
+            reanchors: 0,
+            empty_framesets: 0,
         }
+    }
+
+    /// Whether `hull` shows no one, next to the T-pose the track started on.
+    pub fn is_empty(&self, hull: &Hull) -> bool {
+        (hull.surface_count() as f64) < EMPTY_FRACTION * self.start_voxels as f64
     }
 
     /// Tracks one hull; also returns the time it took, ms.
     pub fn step(&mut self, hull: &Hull) -> (Step, f64) {
         let t0 = std::time::Instant::now();
-        let step = match self.tracker.as_mut() {
-            None => match start_tracker(hull, self.voxel_mm, self.profile.as_ref(), &self.params) {
-                Some(t) => {
-                    self.tracker = Some(t);
-                    Step::Started
-                }
-                None => Step::WaitingForTPose,
-            },
-            Some(t) => Step::Tracked(Box::new(t.track(hull))),
-        };
+        let step = self.step_inner(hull);
         (step, t0.elapsed().as_secs_f64() * 1e3)
+    }
+
+    fn step_inner(&mut self, hull: &Hull) -> Step {
+        if self.tracker.is_none() {
+            let Some(t) = start_tracker(hull, self.voxel_mm, self.profile.as_ref(), &self.params)
+            else {
+                return Step::WaitingForTPose;
+            };
+            self.tracker = Some(t);
+            self.start_voxels = hull.surface_count();
+            self.empty = 0;
+            self.starts += 1;
+            return Step::Started;
+        }
+        if self.is_empty(hull) {
+            self.empty += 1;
+            self.empty_framesets += 1;
+            if self.release_after > 0 && self.empty >= self.release_after {
+                self.tracker = None;
+                self.releases += 1;
+                return Step::Released;
+            }
+            return Step::Empty;
+        }
+        self.empty = 0;
+        let t = self.tracker.as_mut().expect("checked above");
+        if t.lost_frames() >= REANCHOR_AFTER_LOST
+            && let Ok(fit) = fit_tpose(hull, self.voxel_mm)
+        {
+            t.reset(initial_state(&fit));
+            self.reanchors += 1;
+        }
+        Step::Tracked(Box::new(t.track(hull)))
     }
 }

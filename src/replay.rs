@@ -9,10 +9,11 @@
 
 use crate::carve::Hull;
 use crate::evaluate::{AccuracyMeter, PredictionMeter, Quantiles};
+use crate::pipeline::{Step, Tracking};
 use crate::pose::Pose;
 use crate::reconstruct::{Reconstructor, background_from_session};
+use crate::track::TrackParams;
 use crate::track::predict::PredictorKind;
-use crate::track::{TrackParams, Tracker};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
@@ -86,6 +87,7 @@ pub struct Report {
     pub tracker_lost: usize,
     /// How often the tracker searched beyond its prediction.
     pub recoveries: Recoveries,
+    pub tracks: Tracks,
 }
 
 /// Searches beyond the prediction, over the replay.
@@ -99,6 +101,19 @@ pub struct Recoveries {
     pub relocations: u64,
     /// Fits taken from a try turned half round about the spine.
     pub flips: u64,
+    /// Collapsed fits restarted from a T-pose.
+    pub reanchors: u64,
+}
+
+/// Tracks over the replay (see [`crate::pipeline::Tracking`]).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Tracks {
+    /// Tracks started from a T-pose.
+    pub started: u64,
+    /// Tracks ended by an empty room.
+    pub released: u64,
+    /// Framesets that showed no one while tracking (no pose).
+    pub empty_framesets: u64,
 }
 
 pub fn track_params(cfg: &Config, voxel_mm: f64) -> TrackParams {
@@ -136,7 +151,14 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         )),
         None => None,
     };
-    let mut tracker: Option<Tracker> = None;
+    let params = track_params(cfg, volume.voxel_mm);
+    let used_kind = params.predictor;
+    let mut tracking = Tracking::new(
+        volume.voxel_mm,
+        opts.profile.clone(),
+        params,
+        crate::pipeline::release_framesets(cfg, rate),
+    );
     let mut files: Vec<crate::export::PoseFile> = Vec::new();
     let mut report = Report {
         session: dir.display().to_string(),
@@ -151,8 +173,6 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         PredictionMeter::default(),
         PredictionMeter::default(),
     );
-    let params = track_params(cfg, volume.voxel_mm);
-    let used_kind = params.predictor;
     let wall = Instant::now();
     let total = r.len() - start_index;
     let mut processed = 0usize;
@@ -176,34 +196,31 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
             let hull = &c.hull;
             voxels.push(hull.surface_count() as f64);
             let t2 = Instant::now();
-            if tracker.is_none() {
-                tracker = crate::pipeline::start_tracker(
-                    hull,
-                    volume.voxel_mm,
-                    opts.profile.as_ref(),
-                    &params,
-                );
-                if let Some(t) = &tracker {
-                    let profile = t.profile().clone();
-                    report.init_frameset = Some(c.index);
-                    report.profile = Some(profile.clone());
-                    let header = crate::export::Header {
-                        rate_hz: rate,
-                        lengths: profile.lengths,
-                        name: dir.display().to_string(),
-                    };
-                    for f in &opts.files {
-                        files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
-                    }
+            // Table I's two predictors, from the state before this step's search.
+            let predictions = tracking.tracker.as_mut().map(|t| {
+                let lengths = t.profile().lengths;
+                (
+                    t.predict_with(PredictorKind::Gm11).positions(&lengths),
+                    t.predict_with(PredictorKind::ConstantVelocity)
+                        .positions(&lengths),
+                )
+            });
+            let (step, _) = tracking.step(hull);
+            if let (Step::Started, Some(t), None) = (&step, &tracking.tracker, &report.profile) {
+                // The files open at the first start, as in the daemon.
+                let profile = t.profile().clone();
+                report.init_frameset = Some(c.index);
+                report.profile = Some(profile.clone());
+                let header = crate::export::Header {
+                    rate_hz: rate,
+                    lengths: profile.lengths,
+                    name: dir.display().to_string(),
+                };
+                for f in &opts.files {
+                    files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
                 }
-            } else if let Some(t) = tracker.as_mut() {
-                let gm = t
-                    .predict_with(PredictorKind::Gm11)
-                    .positions(&t.profile().lengths);
-                let cv = t
-                    .predict_with(PredictorKind::ConstantVelocity)
-                    .positions(&t.profile().lengths);
-                let out = t.track(hull);
+            }
+            if let (Step::Tracked(out), Some((gm, cv))) = (step, predictions) {
                 let t3 = Instant::now();
                 track_ms.push((t3 - t2).as_secs_f64() * 1e3);
                 report.tracked += 1;
@@ -276,16 +293,28 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         relative_error: pm_used.result(),
         gm11: pm_gm.result(),
         constant_velocity: pm_cv.result(),
-        gm11_fallbacks: tracker.as_ref().map(|t| t.fallbacks()).unwrap_or(0),
+        gm11_fallbacks: tracking
+            .tracker
+            .as_ref()
+            .map(|t| t.fallbacks())
+            .unwrap_or(0),
     };
-    if let Some(t) = &tracker {
+    // The current track's searches (after a release, the last track's are gone).
+    if let Some(t) = &tracking.tracker {
         report.recoveries = Recoveries {
             limbs: t.recoveries,
             chains: t.chain_recoveries,
             relocations: t.relocations,
             flips: t.flips,
+            ..Default::default()
         };
     }
+    report.recoveries.reanchors = tracking.reanchors;
+    report.tracks = Tracks {
+        started: tracking.starts,
+        released: tracking.releases,
+        empty_framesets: tracking.empty_framesets,
+    };
     if let Some(p) = &opts.report {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
             .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;

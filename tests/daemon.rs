@@ -109,6 +109,7 @@ fn run_serves_poses_metrics_and_health_and_handles_its_signals() {
     assert_eq!(h.status, "ok", "{h:?}");
     assert_eq!((h.cameras.live, h.cameras.total), (8, 8));
     assert!(h.fps > 0.0 && h.latency_ms.p99 > 0.0, "{h:?}");
+    assert!(["tracking", "lost"].contains(&h.tracking.as_str()), "{h:?}");
 
     // /metrics: Prometheus text with the per-camera, per-stage and pose counters.
     let (status, text) = http_get(addr, "/metrics");
@@ -121,6 +122,8 @@ fn run_serves_poses_metrics_and_health_and_handles_its_signals() {
         "voxcap_queue_depth",
         "voxcap_framesets_dropped_total",
         "voxcap_poses_total",
+        "voxcap_tracks_total{event=\"started\"} 1",
+        "voxcap_tracking_state{state=\"waiting-for-t-pose\"} 0",
     ] {
         assert!(text.contains(family), "no {family} in /metrics:\n{text}");
     }

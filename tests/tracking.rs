@@ -238,6 +238,25 @@ impl CarvedWalk {
         self.truth.iter().find(|t| t.pulse == pulse).unwrap().joints
     }
 
+    /// Carves frameset `i` with the top 60 % of every image replaced by the
+    /// empty room's (the session's first frameset): what is left of the
+    /// person is the legs below about 560 mm.
+    fn carve_lower_part(&mut self, i: usize) -> &voxcap::carve::Hull {
+        let mut room = Vec::new();
+        for (c, b) in self.bufs.iter_mut().enumerate() {
+            self.reader
+                .read_frame(i, c as u16, &mut self.scratch, b)
+                .unwrap();
+            self.reader
+                .read_frame(0, c as u16, &mut self.scratch, &mut room)
+                .unwrap();
+            let cut = b.len() * 6 / 10;
+            b[..cut].copy_from_slice(&room[..cut]);
+        }
+        let frames: Vec<Option<&[u8]>> = self.bufs.iter().map(|b| Some(b.as_slice())).collect();
+        self.rec.process(&frames).unwrap()
+    }
+
     /// Carves frameset `i`.
     fn carve(&mut self, i: usize) -> &voxcap::carve::Hull {
         for (c, b) in self.bufs.iter_mut().enumerate() {
@@ -758,4 +777,95 @@ fn no_true_bone_passes_through_the_torso() {
         checked += 1;
     }
     assert!(checked >= 6, "only {checked} folded forearms checked");
+}
+
+/// The room empties (the person walked out): after the release time the
+/// track ends, and the next T-pose starts a new one that tracks the person.
+#[test]
+fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
+    use voxcap::pipeline::{Step, Tracking};
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
+    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let mut tracking = Tracking::new(cfg.volume.voxel_mm, None, params, 3);
+    let first = walk.first();
+    assert!(matches!(tracking.step(walk.carve(first)).0, Step::Started));
+    for i in first + 1..first + 6 {
+        assert!(matches!(tracking.step(walk.carve(i)).0, Step::Tracked(_)));
+    }
+    let empty = voxcap::carve::Hull::default();
+    let steps: Vec<&str> = (0..3)
+        .map(|_| match tracking.step(&empty).0 {
+            Step::Empty => "empty",
+            Step::Released => "released",
+            _ => "other",
+        })
+        .collect();
+    assert_eq!(steps, ["empty", "empty", "released"]);
+    assert!(tracking.tracker.is_none());
+    // Still in the T-pose (it is held for the first second).
+    assert!(matches!(
+        tracking.step(walk.carve(first + 6)).0,
+        Step::Started
+    ));
+    assert_eq!((tracking.starts, tracking.releases), (2, 1));
+    assert_eq!(tracking.empty_framesets, 3);
+    let i = first + 7;
+    let truth = walk.truth(i);
+    let Step::Tracked(out) = tracking.step(walk.carve(i)).0 else {
+        panic!("the second track did not track");
+    };
+    let mpjpe = mean_error(&out.joints, &truth);
+    assert!(mpjpe < 40.0, "second track {mpjpe:.1} mm from the truth");
+}
+
+/// A fit that stays collapsed (here: the top 60 % of every view is the
+/// empty room for 12 framesets, so the hull is the legs below the knees)
+/// is restarted from the next hull that shows a T-pose, keeping the profile.
+#[test]
+fn a_collapsed_fit_is_restarted_from_a_t_pose() {
+    use voxcap::pipeline::{REANCHOR_AFTER_LOST, Step, Tracking};
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
+    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+    let mut tracking = Tracking::new(cfg.volume.voxel_mm, None, params, 30);
+    let first = walk.first();
+    assert!(matches!(tracking.step(walk.carve(first)).0, Step::Started));
+    let profile = tracking.tracker.as_ref().unwrap().profile().clone();
+    for i in first + 1..first + 12 {
+        let Step::Tracked(out) = tracking.step(walk.carve(i)).0 else {
+            panic!("frameset {i} not tracked");
+        };
+        assert!(!out.lost, "frameset {i} lost before the cut");
+    }
+    let mut lost = 0;
+    for i in first + 12..first + 12 + REANCHOR_AFTER_LOST as usize + 2 {
+        let Step::Tracked(out) = tracking.step(walk.carve_lower_part(i)).0 else {
+            panic!("the legs alone are not an empty room");
+        };
+        lost += out.lost as u32;
+    }
+    assert!(
+        tracking.tracker.as_ref().unwrap().lost_frames() >= REANCHOR_AFTER_LOST,
+        "{lost} framesets of the legs alone were lost"
+    );
+    assert_eq!(tracking.reanchors, 0);
+    let i = first + 26;
+    let truth = walk.truth(i);
+    let Step::Tracked(out) = tracking.step(walk.carve(i)).0 else {
+        panic!("the whole person was not tracked");
+    };
+    assert_eq!(tracking.reanchors, 1, "the T-pose restarted the fit");
+    assert!(!out.lost);
+    assert_eq!(tracking.tracker.as_ref().unwrap().profile(), &profile);
+    let mpjpe = mean_error(&out.joints, &truth);
+    assert!(mpjpe < 40.0, "restarted fit {mpjpe:.1} mm from the truth");
+}
+
+fn mean_error(
+    a: &voxcap_core::skeleton::JointPositions,
+    b: &voxcap_core::skeleton::JointPositions,
+) -> f64 {
+    let n = a.0.len();
+    (0..n).map(|j| (a.0[j] - b.0[j]).length()).sum::<f64>() / n as f64
 }

@@ -502,6 +502,15 @@ pub struct TrackConfig {
     /// A body profile (limb lengths and radii) to load instead of measuring it from the T-pose.
     #[serde(default)]
     pub profile: Option<PathBuf>,
+    /// Seconds of an empty room (the person walked out) that end a track;
+    /// the next T-pose starts a new one, its profile measured again unless
+    /// `profile` is given. 0 keeps the track forever.
+    #[serde(default = "default_release_after")]
+    pub release_after_empty_s: f64,
+}
+
+fn default_release_after() -> f64 {
+    1.0
 }
 
 fn default_window() -> usize {
@@ -514,6 +523,7 @@ impl Default for TrackConfig {
             predictor: Predictor::default(),
             window: default_window(),
             profile: None,
+            release_after_empty_s: default_release_after(),
         }
     }
 }
@@ -992,6 +1002,14 @@ impl Config {
                 format!("= {}: expected 3 to 64 samples", raw.track.window),
             ));
         }
+        let release = raw.track.release_after_empty_s;
+        if !(release.is_finite() && (0.0..=3600.0).contains(&release)) {
+            return Err(ConfigError::new(
+                path,
+                "track.release_after_empty_s",
+                format!("= {release}: expected 0 to 3600 seconds"),
+            ));
+        }
         if let Some(p) = &raw.track.profile {
             raw.track.profile = Some(resolve(p));
         }
@@ -1196,6 +1214,20 @@ mod tests {
         let e = load("[trigger]\nmod = \"software\"\n").unwrap_err();
         assert_eq!(e.key, "trigger.mod");
         assert!(e.message.contains("did you mean `mode`"), "{e}");
+    }
+
+    #[test]
+    fn the_release_time_is_checked() {
+        let e = load("[track]\nrelease_after_empty_s = -1.0\n").unwrap_err();
+        assert_eq!(e.key, "track.release_after_empty_s");
+        assert!(
+            e.message.contains("= -1") && e.message.contains("0 to 3600"),
+            "{e}"
+        );
+        assert!(load("[track]\nrelease_after_empty_s = nan\n").is_err());
+        let c = load("[track]\nrelease_after_empty_s = 0\n").unwrap();
+        assert_eq!(c.raw.track.release_after_empty_s, 0.0);
+        assert_eq!(load("").unwrap().raw.track.release_after_empty_s, 1.0);
     }
 
     #[test]

@@ -533,6 +533,11 @@ impl Tracker {
         &self.state
     }
 
+    /// Framesets in a row on which the fit has collapsed (0 while it holds).
+    pub fn lost_frames(&self) -> u32 {
+        self.lost_frames
+    }
+
     /// GM(1,1) fits that fell back to constant velocity, over all series.
     pub fn fallbacks(&self) -> u64 {
         self.series.iter().map(|s| s.fallbacks).sum()
