@@ -75,7 +75,7 @@ impl Capture {
                 &motion,
                 &cfg.volume,
                 s.background_pulses,
-                s.loop_s,
+                (s.loop_s, s.tpose_each_pass),
                 s.seed,
             )?))
         } else {

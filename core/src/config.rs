@@ -665,12 +665,19 @@ pub struct SimulateConfig {
     pub background_pulses: u64,
     /// At most this many seconds of the person (T-pose, blend, motion)
     /// before it loops. Later passes start at the motion (the T-pose opens
-    /// the run only). The loop ends, within the second half of the motion,
-    /// where the motion comes nearest to its first frame in pose and speed
-    /// (a walk on a circle loops after whole laps), and its last second
-    /// blends into that frame: no jump at the loop.
+    /// the run only) unless `tpose_each_pass`. The loop ends, within the
+    /// second half of the motion, where the motion comes nearest to its
+    /// first frame in pose and speed (a walk on a circle loops after whole
+    /// laps), and its last second blends into the pass's first pose: no
+    /// jump at the loop.
     #[serde(default = "default_loop_s")]
     pub loop_s: f64,
+    /// Every pass opens with the T-pose (held 1 s, then blended into the
+    /// motion), as an actor starting each take: a tracker that missed the
+    /// first one (a slow host still learning the background) starts at the
+    /// next, and a lost one is restarted there.
+    #[serde(default)]
+    pub tpose_each_pass: bool,
 }
 
 fn default_wire() -> std::net::SocketAddr {

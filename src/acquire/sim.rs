@@ -27,7 +27,8 @@ pub struct Scene {
     pub background: u64,
     /// The person's poses, one per pulse after the background: the T-pose,
     /// the blend into the motion, the motion. Later passes loop from
-    /// `loop_start` (the motion's first frame); the sequence ends where the
+    /// `loop_start` (the motion's first frame, or 0 when every pass opens
+    /// with the T-pose); the sequence ends where the
     /// motion comes nearest to that frame again (see [`natural_end`]), and
     /// its last second blends into it, so the person never jumps.
     pub poses: Vec<JointPositions>,
@@ -36,13 +37,14 @@ pub struct Scene {
 }
 
 impl Scene {
-    /// `motion` (a BVH path or `builtin:NAME`) in `volume`, `seconds` long before it loops.
+    /// `motion` (a BVH path or `builtin:NAME`) in `volume`, `seconds` long
+    /// before it loops; each pass opens with the T-pose when `tpose_each_pass`.
     pub fn new(
         rig: &Rig,
         motion: &str,
         volume: &Volume,
         background: u64,
-        seconds: f64,
+        (seconds, tpose_each_pass): (f64, bool),
         seed: u64,
     ) -> anyhow::Result<Scene> {
         let frames = (seconds * rig.rate_hz).round().max(1.0) as usize;
@@ -64,6 +66,7 @@ impl Scene {
             (((TPOSE_HOLD_S + TPOSE_BLEND_S) * rig.rate_hz).round() as usize).min(poses.len() - 1);
         let end = natural_end(&poses, loop_start);
         poses.truncate(end);
+        let loop_start = if tpose_each_pass { 0 } else { loop_start };
         seam_into(&mut poses, loop_start, rig.rate_hz.round() as usize);
         Ok(Scene {
             rig: rig.clone(),
@@ -317,7 +320,8 @@ mod tests {
     #[test]
     fn the_walk_loops_at_whole_cycles() {
         let cfg = voxcap_core::config::Config::embedded();
-        let scene = Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, 20.0, 1).unwrap();
+        let scene =
+            Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, (20.0, false), 1).unwrap();
         // The unblended sequence, 20 s long as asked.
         let job = simcams::session::RenderJob {
             motion: "builtin:walk".into(),
@@ -352,7 +356,7 @@ mod tests {
     #[test]
     fn the_looped_person_never_jumps() {
         let cfg = voxcap_core::config::Config::embedded();
-        let scene = Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, 6.0, 1).unwrap();
+        let scene = Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, (6.0, false), 1).unwrap();
         let n = scene.poses.len() as u64;
         assert_eq!(scene.pose_at(10), None);
         // The first pass opens with the T-pose; later passes start at the motion.
@@ -360,6 +364,32 @@ mod tests {
         assert_eq!(scene.pose_at(11 + n), Some(&scene.poses[scene.loop_start]));
         // Within the motion, and across two wraps.
         let within = (11 + scene.loop_start as u64..10 + n - 31)
+            .map(|k| step_mm(&scene, k))
+            .fold(0.0, f64::max);
+        let across = (10 + n - 31..10 + 3 * n)
+            .map(|k| step_mm(&scene, k))
+            .fold(0.0, f64::max);
+        assert!(within > 10.0, "the person moves: {within:.0} mm per pulse");
+        assert!(
+            across <= 1.5 * within,
+            "{across:.0} mm in one pulse across the loop, {within:.0} within the motion"
+        );
+    }
+
+    #[test]
+    fn with_the_t_pose_each_pass_every_pass_opens_with_it() {
+        let cfg = voxcap_core::config::Config::embedded();
+        let scene = Scene::new(&cfg.rig, "builtin:walk", &cfg.volume, 10, (6.0, true), 1).unwrap();
+        let n = scene.poses.len() as u64;
+        assert_eq!(scene.loop_start, 0);
+        for pass in 0..3 {
+            assert_eq!(scene.pose_at(11 + pass * n), Some(&scene.poses[0]));
+        }
+        // The T-pose is held, then the motion; the last second walks back
+        // into the T-pose without a jump.
+        let hold = (simcams::motion::timeline::TPOSE_HOLD_S * cfg.rig.rate_hz) as u64;
+        assert_eq!(scene.pose_at(11 + hold - 1), Some(&scene.poses[0]));
+        let within = (11 + hold..10 + n - 31)
             .map(|k| step_mm(&scene, k))
             .fold(0.0, f64::max);
         let across = (10 + n - 31..10 + 3 * n)
