@@ -227,6 +227,25 @@ impl CarvedWalk {
         (params, walk, tracker)
     }
 
+    /// [`Self::render`], and a [`voxcap::pipeline::Tracking`] (releasing
+    /// after `release_after` empty framesets) started on the first frameset.
+    fn started(
+        dir: &Path,
+        frames: usize,
+        release_after: u32,
+    ) -> (CarvedWalk, voxcap::pipeline::Tracking) {
+        let (cfg, mut walk) = Self::render(dir, frames);
+        let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+        let mut tracking =
+            voxcap::pipeline::Tracking::new(cfg.volume.voxel_mm, None, params, release_after);
+        let first = walk.first();
+        assert!(matches!(
+            tracking.step(walk.carve(first)).0,
+            voxcap::pipeline::Step::Started
+        ));
+        (walk, tracking)
+    }
+
     /// The first frameset after the empty room.
     fn first(&self) -> usize {
         self.reader.manifest().background_framesets as usize
@@ -783,13 +802,10 @@ fn no_true_bone_passes_through_the_torso() {
 /// track ends, and the next T-pose starts a new one that tracks the person.
 #[test]
 fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
-    use voxcap::pipeline::{Step, Tracking};
+    use voxcap::pipeline::Step;
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
-    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
-    let mut tracking = Tracking::new(cfg.volume.voxel_mm, None, params, 3);
+    let (mut walk, mut tracking) = CarvedWalk::started(dir.path(), 40, 3);
     let first = walk.first();
-    assert!(matches!(tracking.step(walk.carve(first)).0, Step::Started));
     for i in first + 1..first + 6 {
         assert!(matches!(tracking.step(walk.carve(i)).0, Step::Tracked(_)));
     }
@@ -815,7 +831,7 @@ fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
     let Step::Tracked(out) = tracking.step(walk.carve(i)).0 else {
         panic!("the second track did not track");
     };
-    let mpjpe = mean_error(&out.joints, &truth);
+    let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(&out.joints, &truth);
     assert!(mpjpe < 40.0, "second track {mpjpe:.1} mm from the truth");
 }
 
@@ -824,13 +840,10 @@ fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
 /// is restarted from the next hull that shows a T-pose, keeping the profile.
 #[test]
 fn a_collapsed_fit_is_restarted_from_a_t_pose() {
-    use voxcap::pipeline::{REANCHOR_AFTER_LOST, Step, Tracking};
+    use voxcap::pipeline::{REANCHOR_AFTER_LOST, Step};
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 40);
-    let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
-    let mut tracking = Tracking::new(cfg.volume.voxel_mm, None, params, 30);
+    let (mut walk, mut tracking) = CarvedWalk::started(dir.path(), 40, 30);
     let first = walk.first();
-    assert!(matches!(tracking.step(walk.carve(first)).0, Step::Started));
     let profile = tracking.tracker.as_ref().unwrap().profile().clone();
     for i in first + 1..first + 12 {
         let Step::Tracked(out) = tracking.step(walk.carve(i)).0 else {
@@ -858,14 +871,6 @@ fn a_collapsed_fit_is_restarted_from_a_t_pose() {
     assert_eq!(tracking.reanchors, 1, "the T-pose restarted the fit");
     assert!(!out.lost);
     assert_eq!(tracking.tracker.as_ref().unwrap().profile(), &profile);
-    let mpjpe = mean_error(&out.joints, &truth);
+    let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(&out.joints, &truth);
     assert!(mpjpe < 40.0, "restarted fit {mpjpe:.1} mm from the truth");
-}
-
-fn mean_error(
-    a: &voxcap_core::skeleton::JointPositions,
-    b: &voxcap_core::skeleton::JointPositions,
-) -> f64 {
-    let n = a.0.len();
-    (0..n).map(|j| (a.0[j] - b.0[j]).length()).sum::<f64>() / n as f64
 }

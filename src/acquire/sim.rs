@@ -317,6 +317,24 @@ mod tests {
             .fold(0.0, f64::max)
     }
 
+    /// With 10 background pulses: the largest step across the seam and two
+    /// wraps is at most 1.5 times the largest within the motion (from pulse
+    /// `motion_from` to the seam's last second), and the person does move.
+    fn assert_no_jump_across_the_loop(scene: &Scene, motion_from: u64) {
+        let n = scene.poses.len() as u64;
+        let within = (motion_from..10 + n - 31)
+            .map(|k| step_mm(scene, k))
+            .fold(0.0, f64::max);
+        let across = (10 + n - 31..10 + 3 * n)
+            .map(|k| step_mm(scene, k))
+            .fold(0.0, f64::max);
+        assert!(within > 10.0, "the person moves: {within:.0} mm per pulse");
+        assert!(
+            across <= 1.5 * within,
+            "{across:.0} mm in one pulse across the loop, {within:.0} within the motion"
+        );
+    }
+
     #[test]
     fn the_walk_loops_at_whole_cycles() {
         let cfg = voxcap_core::config::Config::embedded();
@@ -363,17 +381,7 @@ mod tests {
         assert_eq!(scene.pose_at(11), Some(&scene.poses[0]));
         assert_eq!(scene.pose_at(11 + n), Some(&scene.poses[scene.loop_start]));
         // Within the motion, and across two wraps.
-        let within = (11 + scene.loop_start as u64..10 + n - 31)
-            .map(|k| step_mm(&scene, k))
-            .fold(0.0, f64::max);
-        let across = (10 + n - 31..10 + 3 * n)
-            .map(|k| step_mm(&scene, k))
-            .fold(0.0, f64::max);
-        assert!(within > 10.0, "the person moves: {within:.0} mm per pulse");
-        assert!(
-            across <= 1.5 * within,
-            "{across:.0} mm in one pulse across the loop, {within:.0} within the motion"
-        );
+        assert_no_jump_across_the_loop(&scene, 11 + scene.loop_start as u64);
     }
 
     #[test]
@@ -389,16 +397,6 @@ mod tests {
         // into the T-pose without a jump.
         let hold = (simcams::motion::timeline::TPOSE_HOLD_S * cfg.rig.rate_hz) as u64;
         assert_eq!(scene.pose_at(11 + hold - 1), Some(&scene.poses[0]));
-        let within = (11 + hold..10 + n - 31)
-            .map(|k| step_mm(&scene, k))
-            .fold(0.0, f64::max);
-        let across = (10 + n - 31..10 + 3 * n)
-            .map(|k| step_mm(&scene, k))
-            .fold(0.0, f64::max);
-        assert!(within > 10.0, "the person moves: {within:.0} mm per pulse");
-        assert!(
-            across <= 1.5 * within,
-            "{across:.0} mm in one pulse across the loop, {within:.0} within the motion"
-        );
+        assert_no_jump_across_the_loop(&scene, 11 + hold);
     }
 }
