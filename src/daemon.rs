@@ -297,6 +297,9 @@ struct TrackStage {
     free_hulls: crossbeam_channel::Sender<crate::carve::Hull>,
 }
 
+/// The shortest time between two warnings of a re-anchored fit.
+const REANCHOR_WARN_EVERY: Duration = Duration::from_secs(10);
+
 impl TrackStage {
     fn run(self) -> anyhow::Result<()> {
         let cfg = &self.cfg;
@@ -313,7 +316,11 @@ impl TrackStage {
         // and stay open across releases: a later track goes on in the same
         // files (no take is overwritten).
         let mut header_profile: Option<crate::body::BodyProfile> = None;
+        // Re-anchorings are warned of at most once per REANCHOR_WARN_EVERY
+        // (a person lost in a held T-pose could restart every few framesets);
+        // each is counted in /metrics.
         let mut reanchors_seen = 0;
+        let mut reanchor_warned: Option<std::time::Instant> = None;
         let mut file_cfg = cfg.raw.outputs.files.clone();
         let mut files: Vec<PoseFile> = Vec::new();
         loop {
@@ -380,9 +387,17 @@ impl TrackStage {
                     self.metrics
                         .tracker_lost
                         .fetch_add(out.lost as u64, Ordering::Relaxed);
-                    if tracking.reanchors > reanchors_seen {
+                    if tracking.reanchors > reanchors_seen
+                        && reanchor_warned.is_none_or(|t| t.elapsed() >= REANCHOR_WARN_EVERY)
+                    {
+                        tracing::warn!(
+                            pulse = c.pulse,
+                            restarts = tracking.reanchors - reanchors_seen,
+                            total = tracking.reanchors,
+                            "the lost fit was restarted from a T-pose"
+                        );
                         reanchors_seen = tracking.reanchors;
-                        tracing::warn!(pulse = c.pulse, "the lost fit was restarted from a T-pose");
+                        reanchor_warned = Some(std::time::Instant::now());
                     }
                     files.retain_mut(|f| match f.pose(&pose) {
                         Ok(()) => true,

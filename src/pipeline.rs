@@ -6,6 +6,7 @@ use crate::body::BodyProfile;
 use crate::carve::Hull;
 use crate::track::init::{fit_tpose, initial_state};
 use crate::track::{TrackOutput, TrackParams, Tracker};
+use serde::Serialize;
 
 /// Starts a tracker on `hull` if it shows a T-pose; the body profile is
 /// `profile` or the one measured from the fit.
@@ -89,6 +90,45 @@ pub struct Tracking {
     pub reanchors: u64,
     /// Framesets of an empty room while tracking.
     pub empty_framesets: u64,
+    /// The searches of the tracks already released.
+    ended: Recoveries,
+    /// GM(1,1) fallbacks of the tracks already released.
+    ended_fallbacks: u64,
+}
+
+/// Searches beyond the prediction, summed over every track so far.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Recoveries {
+    /// Limb searches that fell back to all directions around the joint.
+    pub limbs: u64,
+    /// Two-bone chains (arm, leg) re-acquired as a whole.
+    pub chains: u64,
+    /// Fits taken from a second try started at the hull's middle.
+    pub relocations: u64,
+    /// Fits taken from a try turned half round about the spine.
+    pub flips: u64,
+    /// Collapsed fits restarted from a T-pose.
+    pub reanchors: u64,
+}
+
+impl Recoveries {
+    fn of(t: &Tracker) -> Self {
+        Self {
+            limbs: t.recoveries,
+            chains: t.chain_recoveries,
+            relocations: t.relocations,
+            flips: t.flips,
+            reanchors: 0,
+        }
+    }
+
+    fn add(&mut self, o: &Self) {
+        self.limbs += o.limbs;
+        self.chains += o.chains;
+        self.relocations += o.relocations;
+        self.flips += o.flips;
+        self.reanchors += o.reanchors;
+    }
 }
 
 /// `[track] release_after_empty_s` in framesets at `rate_hz` (at least 1,
@@ -131,7 +171,26 @@ impl Tracking {
             releases: 0,
             reanchors: 0,
             empty_framesets: 0,
+            ended: Recoveries::default(),
+            ended_fallbacks: 0,
         }
+    }
+
+    /// The searches beyond the prediction of every track so far (released
+    /// ones and the current one) and the re-anchorings.
+    pub fn recoveries(&self) -> Recoveries {
+        let mut r = self.ended.clone();
+        if let Some(t) = &self.tracker {
+            r.add(&Recoveries::of(t));
+        }
+        r.reanchors = self.reanchors;
+        r
+    }
+
+    /// GM(1,1) predictions that fell back (see [`Tracker::fallbacks`]) over
+    /// every track so far.
+    pub fn gm11_fallbacks(&self) -> u64 {
+        self.ended_fallbacks + self.tracker.as_ref().map_or(0, |t| t.fallbacks())
     }
 
     /// Whether `hull` shows no one, next to the T-pose the track started on.
@@ -162,7 +221,10 @@ impl Tracking {
             self.empty += 1;
             self.empty_framesets += 1;
             if self.release_after > 0 && self.empty >= self.release_after {
-                self.tracker = None;
+                if let Some(t) = self.tracker.take() {
+                    self.ended.add(&Recoveries::of(&t));
+                    self.ended_fallbacks += t.fallbacks();
+                }
                 self.releases += 1;
                 return Step::Released;
             }

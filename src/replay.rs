@@ -90,20 +90,7 @@ pub struct Report {
     pub tracks: Tracks,
 }
 
-/// Searches beyond the prediction, over the replay.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct Recoveries {
-    /// Limb searches that fell back to all directions around the joint.
-    pub limbs: u64,
-    /// Two-bone chains (arm, leg) re-acquired as a whole.
-    pub chains: u64,
-    /// Fits taken from a second try started at the hull's middle.
-    pub relocations: u64,
-    /// Fits taken from a try turned half round about the spine.
-    pub flips: u64,
-    /// Collapsed fits restarted from a T-pose.
-    pub reanchors: u64,
-}
+pub use crate::pipeline::Recoveries;
 
 /// Tracks over the replay (see [`crate::pipeline::Tracking`]).
 #[derive(Clone, Debug, Default, Serialize)]
@@ -205,7 +192,12 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                         .positions(&lengths),
                 )
             });
+            let reanchors = tracking.reanchors;
             let (step, _) = tracking.step(hull);
+            // A fit restarted from a T-pose on this frameset has no
+            // prediction of it (its grey series start over): Table I leaves
+            // it out.
+            let predictions = predictions.filter(|_| tracking.reanchors == reanchors);
             if let (Step::Started, Some(t), None) = (&step, &tracking.tracker, &report.profile) {
                 // The files open at the first start, as in the daemon.
                 let profile = t.profile().clone();
@@ -220,14 +212,16 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                     files.push(crate::export::PoseFile::create(&f.path, f.format, &header)?);
                 }
             }
-            if let (Step::Tracked(out), Some((gm, cv))) = (step, predictions) {
+            if let Step::Tracked(out) = step {
                 let t3 = Instant::now();
                 track_ms.push((t3 - t2).as_secs_f64() * 1e3);
                 report.tracked += 1;
                 report.tracker_lost += out.lost as usize;
-                pm_used.add(&out.predicted, &out.joints, volume.min_mm);
-                pm_gm.add(&gm, &out.joints, volume.min_mm);
-                pm_cv.add(&cv, &out.joints, volume.min_mm);
+                if let Some((gm, cv)) = predictions {
+                    pm_used.add(&out.predicted, &out.joints, volume.min_mm);
+                    pm_gm.add(&gm, &out.joints, volume.min_mm);
+                    pm_cv.add(&cv, &out.joints, volume.min_mm);
+                }
                 let cams = crate::pipeline::camera_ids(&ids, c.cameras);
                 let mut pose = Pose::from_track(c.pulse, c.t_us, &out, cams);
                 let lat = if opts.fast {
@@ -293,23 +287,9 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
         relative_error: pm_used.result(),
         gm11: pm_gm.result(),
         constant_velocity: pm_cv.result(),
-        gm11_fallbacks: tracking
-            .tracker
-            .as_ref()
-            .map(|t| t.fallbacks())
-            .unwrap_or(0),
+        gm11_fallbacks: tracking.gm11_fallbacks(),
     };
-    // The current track's searches (after a release, the last track's are gone).
-    if let Some(t) = &tracking.tracker {
-        report.recoveries = Recoveries {
-            limbs: t.recoveries,
-            chains: t.chain_recoveries,
-            relocations: t.relocations,
-            flips: t.flips,
-            ..Default::default()
-        };
-    }
-    report.recoveries.reanchors = tracking.reanchors;
+    report.recoveries = tracking.recoveries();
     report.tracks = Tracks {
         started: tracking.starts,
         released: tracking.releases,

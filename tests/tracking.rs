@@ -809,6 +809,11 @@ fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
     for i in first + 1..first + 6 {
         assert!(matches!(tracking.step(walk.carve(i)).0, Step::Tracked(_)));
     }
+    // The first track's searches stay in the totals after its release
+    // (five limb recoveries stand for them here; the T-pose needs none).
+    tracking.tracker.as_mut().unwrap().recoveries += 5;
+    let first_track = tracking.recoveries();
+    assert!(first_track.limbs >= 5);
     let empty = voxcap::carve::Hull::default();
     let steps: Vec<&str> = (0..3)
         .map(|_| match tracking.step(&empty).0 {
@@ -819,6 +824,7 @@ fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
         .collect();
     assert_eq!(steps, ["empty", "empty", "released"]);
     assert!(tracking.tracker.is_none());
+    assert_eq!(tracking.recoveries(), first_track);
     // Still in the T-pose (it is held for the first second).
     assert!(matches!(
         tracking.step(walk.carve(first + 6)).0,
@@ -833,6 +839,10 @@ fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
     };
     let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(&out.joints, &truth);
     assert!(mpjpe < 40.0, "second track {mpjpe:.1} mm from the truth");
+    let second = tracking.tracker.as_ref().unwrap();
+    let total = tracking.recoveries();
+    assert_eq!(total.limbs, first_track.limbs + second.recoveries);
+    assert_eq!(total.chains, first_track.chains + second.chain_recoveries);
 }
 
 /// A fit that stays collapsed (here: the top 60 % of every view is the
@@ -869,6 +879,7 @@ fn a_collapsed_fit_is_restarted_from_a_t_pose() {
         panic!("the whole person was not tracked");
     };
     assert_eq!(tracking.reanchors, 1, "the T-pose restarted the fit");
+    assert_eq!(tracking.recoveries().reanchors, 1);
     assert!(!out.lost);
     assert_eq!(tracking.tracker.as_ref().unwrap().profile(), &profile);
     let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(&out.joints, &truth);
