@@ -395,17 +395,18 @@ mod gige {
     /// cores bring a frame more than 50 ms late now and then; with 4, a
     /// stall of the CI host did). A recording trades that latency freely.
     fn gige_config(dir: &Path, rig: &str, cameras: usize) -> (PathBuf, PathBuf) {
-        gige_config_at(dir, rig, cameras, None)
+        gige_config_at(dir, rig, cameras, None, 120.0)
     }
 
-    /// [`gige_config`] with the pulse rate set (default: the rig's).
+    /// [`gige_config`] with the pulse rate set (default: the rig's) and the
+    /// frameset deadline.
     fn gige_config_at(
         dir: &Path,
         rig: &str,
         cameras: usize,
         rate_hz: Option<f64>,
+        deadline_ms: f64,
     ) -> (PathBuf, PathBuf) {
-        let deadline_ms = 120.0;
         let link = dir.join("ttyTB");
         let rate = rate_hz.map_or(String::new(), |r| format!("rate_hz = {r:.1}\n"));
         let mut body = format!(
@@ -488,7 +489,11 @@ mod gige {
         let _one = one_at_a_time();
         let dir = tempfile::tempdir().unwrap();
         let rate_hz = 10.0;
-        let (cfg, _) = gige_config_at(dir.path(), "paper16.toml", 16, Some(rate_hz));
+        // The deadline is 4 periods: in one CI run (2026-12-21) two of the
+        // 16 cameras delivered one pulse's frames 146 ms after it (26 ms
+        // past a 120 ms deadline) while the simulator missed no trigger. A
+        // recording has no use for low latency; the frames must all land.
+        let (cfg, _) = gige_config_at(dir.path(), "paper16.toml", 16, Some(rate_hz), 400.0);
         let (_room, _) = Peer::start({
             let mut c = Command::new(simcams_bin());
             c.arg("room").arg("--config").arg(&cfg);
