@@ -28,6 +28,8 @@ use fitness::{ChunkBounds, LocalPoints, Section};
 use glam::{DQuat, DVec3};
 use predict::{PredictorKind, Series, SeriesKind};
 use rayon::prelude::*;
+use std::cell::RefCell;
+use std::collections::VecDeque;
 use std::f64::consts::PI;
 use voxcap_core::skeleton::{JOINT_COUNT, Joint, JointPositions};
 
@@ -368,15 +370,17 @@ pub struct Tracker {
     root_focus: Vec<LocalPoints>,
     /// Per hull surface voxel: explained by a limb already fitted this pass.
     claims: Vec<u8>,
-    /// Recent search scores per cylinder.
-    limb_history: [Vec<f64>; 12],
+    /// Recent search scores per cylinder (oldest first).
+    limb_history: [VecDeque<f64>; 12],
     /// Limb searches that fell back to an all-round search.
     pub recoveries: u64,
     /// Two-bone chains re-acquired all around their joint.
     pub chain_recoveries: u64,
     /// cos of the angle between each girdle's left half and the spine, as initialised.
     girdle_cos: [f64; 2],
-    history: Vec<f64>,
+    history: VecDeque<f64>,
+    /// Room for the medians of the histories above.
+    median_scratch: RefCell<Vec<f64>>,
     lost_frames: u32,
     widen: f64,
     /// The latest state whose fitness was near the recent median.
@@ -480,7 +484,8 @@ impl Tracker {
             root_probes: Vec::new(),
             root_focus: Vec::new(),
             girdle_cos: [0.0; 2],
-            history: Vec::new(),
+            history: VecDeque::new(),
+            median_scratch: RefCell::new(Vec::new()),
             lost_frames: 0,
             widen: 1.0,
             last_good: state,
@@ -1913,7 +1918,7 @@ impl Tracker {
         let (mut s, mut fitness, mut head_fitness) = self.fit_from(hull, pred);
         let sum = |f: &[u32; 12], h: u32| f.iter().map(|v| *v as f64).sum::<f64>() + h as f64;
         let mut total = sum(&fitness, head_fitness);
-        let reference = median(&self.history);
+        let reference = self.median(&self.history);
         // --- Relocation: a fit that explains too little, or whose root has
         // left the middle of the hull, is tried again: the last good pose,
         // moved to the hull's middle. Taken when it explains more.
@@ -1991,9 +1996,9 @@ impl Tracker {
         } else {
             self.lost_frames = 0;
             self.widen = 1.0;
-            self.history.push(total);
+            self.history.push_back(total);
             if self.history.len() > 60 {
-                self.history.remove(0);
+                self.history.pop_front();
             }
         }
         TrackOutput {
@@ -2275,7 +2280,7 @@ impl Tracker {
         // A limb whose fit collapsed (its score under 55 % of its recent
         // median) is looked for all around its joint: a fast reversal can
         // leave the prediction's window.
-        let typical = median(&self.limb_history[cyl.index()]);
+        let typical = self.median(&self.limb_history[cyl.index()]);
         let recovered = self.limb_history[cyl.index()].len() >= 5
             && sc < self.params.recover_fraction * typical;
         if recovered {
@@ -2360,12 +2365,10 @@ impl Tracker {
         if h.len() < 6 {
             return false;
         }
-        let (last, before) = (h[h.len() - 1], &h[..h.len() - 1]);
-        let recent = before[before.len() - 3..]
-            .iter()
-            .copied()
-            .fold(f64::MIN, f64::max);
-        last < self.params.chain_recover_fraction * median(before)
+        let n = h.len();
+        let last = h[n - 1];
+        let recent = h.range(n - 4..n - 1).copied().fold(f64::MIN, f64::max);
+        last < self.params.chain_recover_fraction * self.median(h.range(..n - 1))
             || last < self.params.chain_drop_fraction * recent
     }
 
@@ -2471,18 +2474,23 @@ impl Tracker {
             }
         }
         let (new, k, u, f) = best?;
-        let typical =
-            median(&self.limb_history[c1.index()]) + median(&self.limb_history[c2.index()]);
+        let typical = self.median(&self.limb_history[c1.index()])
+            + self.median(&self.limb_history[c2.index()]);
         (new > 1.3 * now.max(0.0) && new >= self.params.recover_fraction * typical)
             .then_some((k, u, f))
     }
 
     fn push_limb(&mut self, cyl: Cylinder, score: f64) {
         let h = &mut self.limb_history[cyl.index()];
-        h.push(score);
+        h.push_back(score);
         if h.len() > self.params.limb_history_len.max(1) {
-            h.remove(0);
+            h.pop_front();
         }
+    }
+
+    /// [`median_in`] this tracker's scratch.
+    fn median<'a>(&self, v: impl IntoIterator<Item = &'a f64>) -> f64 {
+        median_in(v, &mut self.median_scratch.borrow_mut())
     }
 }
 
@@ -2667,13 +2675,18 @@ fn segment_distance(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> f64 {
     ((a.0 + u * s) - (b.0 + v * t)).length()
 }
 
-fn median(v: &[f64]) -> f64 {
-    if v.is_empty() {
+/// The median of `v` (the upper of the two middle values of an even count;
+/// 0 when empty), selected in `scratch`, which keeps its room from call to
+/// call: the value a full sort puts at index `len / 2`, with no allocation
+/// once the scratch has grown to the longest history.
+fn median_in<'a>(v: impl IntoIterator<Item = &'a f64>, scratch: &mut Vec<f64>) -> f64 {
+    scratch.clear();
+    scratch.extend(v);
+    if scratch.is_empty() {
         return 0.0;
     }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[s.len() / 2]
+    let mid = scratch.len() / 2;
+    *scratch.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// Maximises `f` over an angle: a grid of ±4 steps, then halving steps.
@@ -2756,8 +2769,8 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 #[cfg(test)]
 mod tests {
     use super::{
-        checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, neck_towards, search_1d,
-        segment_distance,
+        checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, median_in, neck_towards,
+        search_1d, segment_distance,
     };
     use crate::body::State;
     use voxcap_core::skeleton::Joint;
@@ -2926,6 +2939,26 @@ mod tests {
         assert!(scored < rescoring, "{scored} points vs {rescoring}");
     }
     use glam::DVec3;
+
+    #[test]
+    fn the_selected_median_is_the_sorted_middle() {
+        let mut rng = voxcap_core::rng::Rng::new(7);
+        let mut scratch = Vec::new();
+        for n in [1usize, 2, 3, 6, 149, 150] {
+            // Ties and negatives too: scores are counts less penalties.
+            let v: Vec<f64> = (0..n)
+                .map(|_| (rng.range(-50.0, 200.0) / 10.0).round())
+                .collect();
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let ring: std::collections::VecDeque<f64> = v.iter().copied().collect();
+            assert_eq!(median_in(&ring, &mut scratch), sorted[n / 2], "{v:?}");
+            assert_eq!(median_in(&v, &mut scratch), sorted[n / 2]);
+        }
+        assert_eq!(median_in(&Vec::<f64>::new(), &mut scratch), 0.0);
+        // Hand-computed: the upper middle of an even count.
+        assert_eq!(median_in(&[4.0, 1.0, 3.0, 2.0], &mut scratch), 3.0);
+    }
 
     #[test]
     fn a_joint_bent_past_its_limit_pays_the_weight_per_unit_of_cosine() {
