@@ -100,15 +100,18 @@ fn assert_lossless(session: &Path, report: &serde_json::Value, cameras: usize) -
 /// A config over `rig` with the given extra TOML. Virtual cameras render
 /// (or decode) their frames on this host's two cores, next to the recorder,
 /// so their frames arrive with its scheduling jitter: unless `body` sets its
-/// own, the frameset deadline is 60 ms (25 ms by default, for cameras that
-/// bring their own compute).
+/// own, the frameset deadline is 135 ms, about 4 periods of the rigs' 30 Hz
+/// (25 ms by default, for cameras that bring their own compute). At 60 ms,
+/// one CI run (2026-12-21) had one of 8 virtual cameras bring its frame of
+/// the 59th pulse 18 ms after its frameset was sent. A recording has no use
+/// for low latency; the frames must all land.
 fn write_config(dir: &Path, rig: &str, body: &str) -> PathBuf {
     let p = dir.join("voxcap.toml");
     let rig = repo().join("config/rigs").join(rig);
     let sync = if body.contains("[sync]") {
         ""
     } else {
-        "\n[sync]\ndeadline_ms = 60.0\n"
+        "\n[sync]\ndeadline_ms = 135.0\n"
     };
     std::fs::write(
         &p,
