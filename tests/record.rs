@@ -393,12 +393,14 @@ mod gige {
 
     /// A room of `cameras` fake cameras on the simulated triggerbox. The fake
     /// cameras share this host's two cores with voxcap, so their frames
-    /// arrive with its scheduling jitter: the frameset deadline is 120 ms
-    /// (with 16 cameras, 152 MB/s of GVSP on loopback plus the writer on two
-    /// cores bring a frame more than 50 ms late now and then; with 4, a
-    /// stall of the CI host did). A recording trades that latency freely.
+    /// arrive with its scheduling jitter: the frameset deadline is 135 ms,
+    /// about 4 periods at the rigs' 30 Hz (with 16 cameras, 152 MB/s of GVSP
+    /// on loopback plus the writer on two cores bring a frame more than 50 ms
+    /// late now and then; with 4, a stall of the CI host did; with virtual
+    /// cameras one frame came 78 ms after the first of its pulse). A
+    /// recording trades that latency freely.
     fn gige_config(dir: &Path, rig: &str, cameras: usize) -> (PathBuf, PathBuf) {
-        gige_config_at(dir, rig, cameras, None, 120.0)
+        gige_config_at(dir, rig, cameras, None, 135.0)
     }
 
     /// [`gige_config`] with the pulse rate set (default: the rig's) and the
