@@ -97,21 +97,27 @@ fn assert_lossless(session: &Path, report: &serde_json::Value, cameras: usize) -
     r
 }
 
-/// A config over `rig` with the given extra TOML. Virtual cameras render
-/// (or decode) their frames on this host's two cores, next to the recorder,
-/// so their frames arrive with its scheduling jitter: unless `body` sets its
-/// own, the frameset deadline is 135 ms, about 4 periods of the rigs' 30 Hz
-/// (25 ms by default, for cameras that bring their own compute). At 60 ms,
-/// one CI run (2026-12-21) had one of 8 virtual cameras bring its frame of
-/// the 59th pulse 18 ms after its frameset was sent. A recording has no use
-/// for low latency; the frames must all land.
+/// The frameset deadline of these recordings, about 4 periods of the rigs'
+/// 30 Hz (25 ms by default, for cameras that bring their own compute). The
+/// cameras here, virtual or fake GigE, render on this host's two cores next
+/// to the recorder, so their frames arrive with its scheduling jitter: at
+/// 60 ms, one CI run (2026-12-21) had one of 8 virtual cameras bring its
+/// frame of the 59th pulse 18 ms after its frameset was sent (78 ms after
+/// the pulse's first frame); with 16 fake cameras, 152 MB/s of GVSP on
+/// loopback plus the writer bring a frame more than 50 ms late now and
+/// then, and with 4 a stall of the CI host did. A recording has no use for
+/// low latency; the frames must all land.
+const RECORDING_DEADLINE_MS: f64 = 135.0;
+
+/// A config over `rig` with the given extra TOML; unless `body` sets its
+/// own `[sync]`, the frameset deadline is [`RECORDING_DEADLINE_MS`].
 fn write_config(dir: &Path, rig: &str, body: &str) -> PathBuf {
     let p = dir.join("voxcap.toml");
     let rig = repo().join("config/rigs").join(rig);
     let sync = if body.contains("[sync]") {
-        ""
+        String::new()
     } else {
-        "\n[sync]\ndeadline_ms = 135.0\n"
+        format!("\n[sync]\ndeadline_ms = {RECORDING_DEADLINE_MS:.1}\n")
     };
     std::fs::write(
         &p,
@@ -391,16 +397,10 @@ mod gige {
     //! addresses, so these tests run one at a time.
     use super::*;
 
-    /// A room of `cameras` fake cameras on the simulated triggerbox. The fake
-    /// cameras share this host's two cores with voxcap, so their frames
-    /// arrive with its scheduling jitter: the frameset deadline is 135 ms,
-    /// about 4 periods at the rigs' 30 Hz (with 16 cameras, 152 MB/s of GVSP
-    /// on loopback plus the writer on two cores bring a frame more than 50 ms
-    /// late now and then; with 4, a stall of the CI host did; with virtual
-    /// cameras one frame came 78 ms after the first of its pulse). A
-    /// recording trades that latency freely.
+    /// A room of `cameras` fake cameras on the simulated triggerbox, with the
+    /// recordings' frameset deadline ([`RECORDING_DEADLINE_MS`]).
     fn gige_config(dir: &Path, rig: &str, cameras: usize) -> (PathBuf, PathBuf) {
-        gige_config_at(dir, rig, cameras, None, 135.0)
+        gige_config_at(dir, rig, cameras, None, RECORDING_DEADLINE_MS)
     }
 
     /// [`gige_config`] with the pulse rate set (default: the rig's) and the
