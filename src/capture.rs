@@ -9,7 +9,7 @@ use crate::acquire::{self, CameraSource, CameraTask, Frame};
 use crate::clock::now_us;
 use crate::sync::{BarrierSettings, ClockView, FrameSet, FreeRunGrouper, PulseBarrier, SyncStats};
 use crate::trigger::clock::ClockFit;
-use crate::trigger::link::{self, LinkCounters, LinkSettings, LinkStatus};
+use crate::trigger::link::{self, ArmGate, LinkCounters, LinkSettings, LinkStatus};
 use crossbeam_channel::{Receiver, Sender};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -165,6 +165,23 @@ impl Capture {
             .map(|s| acquire::spawn(rt, s, buffers, frames_tx.clone()))
             .collect();
         drop(frames_tx);
+        // The first pulse waits for every camera to be open and armed.
+        let arm_gate = {
+            let armed: Vec<(String, Arc<acquire::CameraCounters>)> = cameras
+                .iter()
+                .map(|c| (c.id.clone(), c.counters.clone()))
+                .collect();
+            ArmGate {
+                unarmed: Arc::new(move || {
+                    armed
+                        .iter()
+                        .filter(|(_, c)| !c.connected.load(Ordering::Relaxed))
+                        .map(|(id, _)| id.clone())
+                        .collect()
+                }),
+                timeout: Duration::from_millis(cfg.raw.trigger.arm_wait_ms),
+            }
+        };
 
         // Trigger.
         let (status_tx, status_rx) = tokio::sync::watch::channel(LinkStatus::default());
@@ -172,13 +189,14 @@ impl Capture {
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let trigger_task = match mode {
             TriggerMode::Triggerbox => {
-                let s = LinkSettings::from_config(&cfg.raw.trigger, rig.rate_hz)
+                let mut s = LinkSettings::from_config(&cfg.raw.trigger, rig.rate_hz)
                     .ok_or_else(|| {
                         anyhow::anyhow!(
                             "{}: trigger.device is unset: name the triggerbox's serial device (only `voxcap run` starts the simulated triggerbox by itself)",
                             cfg.source.display()
                         )
                     })?;
+                s.arm_gate = Some(arm_gate);
                 let c2 = counters.clone();
                 Some(rt.spawn(async move {
                     link::run(
@@ -206,7 +224,7 @@ impl Capture {
                     .collect();
                 let gap = Duration::from_millis(cfg.raw.trigger.start_gap_ms.min(1000));
                 Some(rt.spawn(software_pulser(
-                    rate, gap, wire_addr, triggers, status_tx, stop_rx,
+                    rate, gap, arm_gate, wire_addr, triggers, status_tx, stop_rx,
                 )))
             }
             TriggerMode::FreeRun => {
@@ -527,19 +545,28 @@ fn barrier_loop(
 /// The software trigger: voxcap is the clock. Pulses fire on the host's
 /// timer; each goes down the virtual cameras' wire and into every other
 /// camera as a software trigger. Its clock model is exact.
+#[allow(clippy::too_many_arguments)]
 async fn software_pulser(
     rate: f64,
     gap: Duration,
+    arm_gate: ArmGate,
     wire: Option<std::net::SocketAddr>,
     triggers: Vec<Sender<()>>,
     status: tokio::sync::watch::Sender<LinkStatus>,
     mut stop: tokio::sync::oneshot::Receiver<()>,
 ) -> anyhow::Result<()> {
     let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
-    // Let every camera open and drain before the first pulse.
+    // Let every camera open and drain before the first pulse, and arm.
     tokio::select! {
         _ = &mut stop => return Ok(()),
         _ = tokio::time::sleep(gap) => {}
+    }
+    let since = tokio::time::Instant::now();
+    while !arm_gate.done(since.elapsed(), "software trigger") {
+        tokio::select! {
+            _ = &mut stop => return Ok(()),
+            _ = tokio::time::sleep(ArmGate::POLL) => {}
+        }
     }
     let period_us = 1e6 / rate;
     let started = now_us();

@@ -5,7 +5,7 @@
 use simcams::triggerbox::{DeviceOptions, Fault, SimTriggerbox};
 use std::sync::Arc;
 use std::time::Duration;
-use voxcap::trigger::link::{LinkCounters, LinkError, LinkSettings, LinkStatus, run};
+use voxcap::trigger::link::{ArmGate, LinkCounters, LinkError, LinkSettings, LinkStatus, run};
 
 fn settings(link: &std::path::Path) -> LinkSettings {
     let mut s = LinkSettings::new(link.to_path_buf(), 30.0);
@@ -95,6 +95,69 @@ fn handshake_start_and_clock_model() {
     );
     assert!(dev.stats.pulses.load(std::sync::atomic::Ordering::Relaxed) > 50);
     dev.stop().unwrap();
+}
+
+/// A gate over one camera, `cam00`, armed when `armed` is set.
+fn gate(armed: &Arc<std::sync::atomic::AtomicBool>, timeout: Duration) -> ArmGate {
+    let a = armed.clone();
+    ArmGate {
+        unarmed: Arc::new(move || {
+            if a.load(std::sync::atomic::Ordering::SeqCst) {
+                Vec::new()
+            } else {
+                vec!["cam00".to_string()]
+            }
+        }),
+        timeout,
+    }
+}
+
+#[test]
+fn the_first_pulse_waits_for_every_camera_to_arm() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("ttyTB");
+    let _dev = SimTriggerbox::start(DeviceOptions::new(link.clone())).unwrap();
+    let armed = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut s = settings(&link);
+    s.arm_gate = Some(gate(&armed, Duration::from_secs(60)));
+    // The camera arms 1.5 s in: well after the handshake and the 300 ms gap.
+    let a = armed.clone();
+    let armer = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(1500));
+        let at = voxcap::clock::now_us();
+        a.store(true, std::sync::atomic::Ordering::SeqCst);
+        at
+    });
+    let (hist, _, r) = drive(s, 3.0);
+    r.unwrap();
+    let armed_us = armer.join().unwrap();
+    let last = hist.last().unwrap();
+    assert!(last.running && last.generation == 1, "{last:?}");
+    // S1 went out after the camera armed, never before.
+    let started = last.started_us.unwrap();
+    assert!(
+        started >= armed_us,
+        "S1 at {started} µs, armed at {armed_us} µs"
+    );
+    assert!(
+        hist.iter().any(|h| h.firmware == Some(14) && !h.running),
+        "the link was up and waiting at some sample"
+    );
+}
+
+#[test]
+fn a_camera_that_never_arms_delays_the_pulses_by_the_timeout_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("ttyTB");
+    let _dev = SimTriggerbox::start(DeviceOptions::new(link.clone())).unwrap();
+    let never = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut s = settings(&link);
+    s.arm_gate = Some(gate(&never, Duration::from_millis(400)));
+    let (hist, _, r) = drive(s, 2.5);
+    r.unwrap();
+    let last = hist.last().unwrap();
+    assert!(last.running && last.generation == 1, "{last:?}");
+    assert!(last.last_pulse.is_some_and(|p| p > 0), "{last:?}");
 }
 
 #[test]

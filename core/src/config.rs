@@ -222,6 +222,11 @@ pub struct TriggerConfig {
     /// How long to wait after opening the port before the first `V?` (a Nano resets on open), ms.
     #[serde(default = "default_open_wait")]
     pub open_wait_ms: u64,
+    /// The longest wait before the first pulse for every camera to open and
+    /// arm (a pulse before then is one that camera misses); the pulses then
+    /// start without the cameras still missing, named in a warning, ms.
+    #[serde(default = "default_arm_wait")]
+    pub arm_wait_ms: u64,
 }
 
 fn default_start_gap() -> u64 {
@@ -236,6 +241,9 @@ fn default_max_rtt() -> f64 {
 fn default_open_wait() -> u64 {
     500
 }
+fn default_arm_wait() -> u64 {
+    10_000
+}
 
 impl Default for TriggerConfig {
     fn default() -> Self {
@@ -247,6 +255,7 @@ impl Default for TriggerConfig {
             clock_query_ms: default_clock_query(),
             max_round_trip_ms: default_max_rtt(),
             open_wait_ms: default_open_wait(),
+            arm_wait_ms: default_arm_wait(),
         }
     }
 }

@@ -67,6 +67,60 @@ pub struct LinkSettings {
     pub backoff_max: Duration,
     /// Clock samples in the least-squares window.
     pub clock_window: usize,
+    /// What the run's first `S1` waits for, after the gap: every camera
+    /// open and armed. `None`: nothing (the gap alone).
+    pub arm_gate: Option<ArmGate>,
+}
+
+/// The cameras a run's first pulse waits for. A pulse fired before a
+/// camera is armed is a pulse that camera misses, and its frameset goes out
+/// without it; so the pulses start when every camera is armed, or after
+/// `timeout` without the cameras still missing (named in a warning).
+#[derive(Clone)]
+pub struct ArmGate {
+    /// The cameras not yet armed (empty: all are).
+    pub unarmed: Arc<dyn Fn() -> Vec<String> + Send + Sync>,
+    /// The longest wait.
+    pub timeout: Duration,
+}
+
+impl std::fmt::Debug for ArmGate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ArmGate")
+            .field("unarmed", &(self.unarmed)())
+            .field("timeout", &self.timeout)
+            .finish()
+    }
+}
+
+impl ArmGate {
+    /// How often the wait looks again.
+    pub const POLL: Duration = Duration::from_millis(10);
+
+    /// Whether the wait is over at `waited` into it: every camera armed, or
+    /// the timeout reached (then logged with the cameras still missing,
+    /// naming `who` starts the pulses).
+    pub fn done(&self, waited: Duration, who: &str) -> bool {
+        let unarmed = (self.unarmed)();
+        if unarmed.is_empty() {
+            if waited >= Self::POLL {
+                tracing::info!(
+                    waited_ms = waited.as_millis() as u64,
+                    "{who}: every camera armed; starting the pulses"
+                );
+            }
+            return true;
+        }
+        if waited >= self.timeout {
+            tracing::warn!(
+                cameras = ?unarmed,
+                waited_ms = waited.as_millis() as u64,
+                "{who}: cameras still not armed; starting the pulses without them (their framesets go out incomplete until they arm)"
+            );
+            return true;
+        }
+        false
+    }
 }
 
 impl LinkSettings {
@@ -83,6 +137,7 @@ impl LinkSettings {
             backoff_min: Duration::from_millis(100),
             backoff_max: Duration::from_secs(2),
             clock_window: 100,
+            arm_gate: None,
         }
     }
 
@@ -401,6 +456,24 @@ async fn session(
                 return io_end(e);
             }
             count_issues(&items, counters, &mut decode_logged);
+        }
+        // The run's first start also waits for the cameras to arm (the
+        // device's replies still read meanwhile).
+        if *generation == 0
+            && let Some(gate) = &settings.arm_gate
+        {
+            let since = tokio::time::Instant::now();
+            while !gate.done(since.elapsed(), "triggerbox") {
+                items.clear();
+                let r = tokio::select! {
+                    _ = shutdown.as_mut() => return End::Shutdown,
+                    r = read_for(stream, &mut dec, ArmGate::POLL, &mut items) => r,
+                };
+                if let Err(e) = r {
+                    return io_end(e);
+                }
+                count_issues(&items, counters, &mut decode_logged);
+            }
         }
         if let Err(e) = send(stream, Command::Start).await {
             return io_end(e);
