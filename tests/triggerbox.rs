@@ -146,13 +146,14 @@ fn the_first_pulse_waits_for_every_camera_to_arm() {
 }
 
 #[test]
-fn a_camera_that_never_arms_delays_the_pulses_by_the_timeout_only() {
+fn a_camera_that_never_arms_does_not_hold_the_pulses_back() {
     let dir = tempfile::tempdir().unwrap();
     let link = dir.path().join("ttyTB");
     let _dev = SimTriggerbox::start(DeviceOptions::new(link.clone())).unwrap();
     let never = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut s = settings(&link);
     s.arm_gate = Some(gate(&never, Duration::from_millis(400)));
+    // Past the 400 ms wait the pulses start anyway (and keep coming).
     let (hist, _, r) = drive(s, 2.5);
     r.unwrap();
     let last = hist.last().unwrap();
