@@ -97,10 +97,24 @@ fn handshake_start_and_clock_model() {
     dev.stop().unwrap();
 }
 
-/// A gate over one camera, `cam00`, armed when `armed` is set.
-fn gate(armed: &Arc<std::sync::atomic::AtomicBool>, timeout: Duration) -> ArmGate {
+/// A simulated device, and link settings whose arm gate covers one
+/// camera, `cam00`, armed when the returned flag is set (waiting at most
+/// `timeout`). The directory and device live as long as the caller keeps them.
+fn gated_link(
+    timeout: Duration,
+) -> (
+    tempfile::TempDir,
+    SimTriggerbox,
+    Arc<std::sync::atomic::AtomicBool>,
+    LinkSettings,
+) {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("ttyTB");
+    let dev = SimTriggerbox::start(DeviceOptions::new(link.clone())).unwrap();
+    let armed = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let a = armed.clone();
-    ArmGate {
+    let mut s = settings(&link);
+    s.arm_gate = Some(ArmGate {
         unarmed: Arc::new(move || {
             if a.load(std::sync::atomic::Ordering::SeqCst) {
                 Vec::new()
@@ -109,17 +123,13 @@ fn gate(armed: &Arc<std::sync::atomic::AtomicBool>, timeout: Duration) -> ArmGat
             }
         }),
         timeout,
-    }
+    });
+    (dir, dev, armed, s)
 }
 
 #[test]
 fn the_first_pulse_waits_for_every_camera_to_arm() {
-    let dir = tempfile::tempdir().unwrap();
-    let link = dir.path().join("ttyTB");
-    let _dev = SimTriggerbox::start(DeviceOptions::new(link.clone())).unwrap();
-    let armed = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let mut s = settings(&link);
-    s.arm_gate = Some(gate(&armed, Duration::from_secs(60)));
+    let (_dir, _dev, armed, s) = gated_link(Duration::from_secs(60));
     // The camera arms 1.5 s in: well after the handshake and the 300 ms gap.
     let a = armed.clone();
     let armer = std::thread::spawn(move || {
@@ -147,12 +157,8 @@ fn the_first_pulse_waits_for_every_camera_to_arm() {
 
 #[test]
 fn a_camera_that_never_arms_does_not_hold_the_pulses_back() {
-    let dir = tempfile::tempdir().unwrap();
-    let link = dir.path().join("ttyTB");
-    let _dev = SimTriggerbox::start(DeviceOptions::new(link.clone())).unwrap();
-    let never = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let mut s = settings(&link);
-    s.arm_gate = Some(gate(&never, Duration::from_millis(400)));
+    // The flag is never set: the camera never arms.
+    let (_dir, _dev, _never, s) = gated_link(Duration::from_millis(400));
     // Past the 400 ms wait the pulses start anyway (and keep coming).
     let (hist, _, r) = drive(s, 2.5);
     r.unwrap();
