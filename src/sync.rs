@@ -11,7 +11,9 @@
 //! (`across_gap`): no pulse fires in the gap, so the counter says how
 //! many pulses came since, however late the host saw the frame; a camera
 //! with no such frame holds its first [`HOLD_FIRST`] frames and takes the
-//! lowest pulse they allow. After that first frame the camera's own frame counter
+//! lowest pulse they allow (a held frame that this puts before pulse 1
+//! answered a trigger from before the start: stale, however late it came).
+//! After that first frame the camera's own frame counter
 //! decides (it is exact; host arrival times are not), checked against the
 //! clock: when a frame comes earlier than its counter allows (the host sees
 //! frames late, never early, so the anchor was late), when they disagree
@@ -426,7 +428,11 @@ impl PulseBarrier {
             cam.anchor = Some((c0, p0));
             for (h, _) in held {
                 let p = p0 + h.frame_counter as i64 - c0 as i64;
-                if self.place(ci, h, p, clock) {
+                if p < 1 {
+                    // Its counter puts it before pulse 1: it answered a
+                    // trigger from before the start, however late it came.
+                    self.stats.stale_frames += 1;
+                } else if self.place(ci, h, p, clock) {
                     self.complete_upto(p, out);
                 }
             }
@@ -778,7 +784,6 @@ fn anchor_pulse(c0: u64, frames: impl Iterator<Item = (u64, i64)>) -> i64 {
         .map(|(c, p)| p - (c - c0) as i64)
         .min()
         .unwrap_or(1)
-        .max(1)
 }
 
 /// Groups free-running frames by timestamp.

@@ -295,6 +295,39 @@ fn a_late_first_frame_lands_on_its_own_pulse() {
     );
 }
 
+#[test]
+fn a_frame_exposed_before_the_start_that_arrives_late_is_stale_not_pulse_1() {
+    // Camera 3 sent no frame before the start gap (it opened just before
+    // `S1`), and its first frame answers a trigger from before the start (a
+    // fake GigE camera's priming frame) but arrives 0.8 periods after it, where
+    // the clock alone says pulse 1. Its counter says it came one trigger
+    // before the frame of pulse 1: it is stale. (Seen on a loaded host with 16
+    // fake cameras: the frame was put on pulse 1 and the camera's next four
+    // frames one pulse early each.)
+    let start = 10_000_000u64;
+    let mut ev: Vec<Event> = vec![(3, 3000, start + (0.8 * PERIOD) as u64, 0)];
+    for p in 1..=30u64 {
+        for c in 0..4u16 {
+            let t = start + (p as f64 * PERIOD) as u64 + 3_000 + 300 * c as u64;
+            ev.push((c, 1000 * c as u64 + p, t, p));
+        }
+    }
+    ev.sort_by_key(|e| e.2);
+    let (out, b) = run(&ev, 4, clock(1, start));
+    assert_eq!(out.len(), 30);
+    for (i, fs) in out.iter().enumerate() {
+        assert_eq!(fs.pulse, i as u64 + 1);
+        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
+        for f in fs.frames.iter().flatten() {
+            assert_eq!(f.frame_counter - 1000 * f.camera as u64, fs.pulse);
+        }
+    }
+    assert_eq!(
+        (b.stats.stale_frames, b.stats.late_frames, b.stats.resyncs),
+        (1, 0, 0)
+    );
+}
+
 /// Lateness (in periods) of camera `c`'s frame of pulse `p` after a start:
 /// as the 16 fake GigE cameras at 648×490 were seen on a loaded 2-core
 /// machine, where the first frames came 0.4–1.8 periods after their pulse
