@@ -193,7 +193,9 @@ fn trigger_input(
             poked = std::time::Instant::now();
         }
         if now_acquiring && !acquiring {
-            stamps.fire(PRIMING_STAMP, 0);
+            // Timestamped like every other frame (host µs of its trigger),
+            // not by the fake camera's own wall clock.
+            stamps.fire(PRIMING_STAMP, crate::triggerbox::monotonic_us());
             fake.write_register(TRIGGER_SOFTWARE_REGISTER, 1);
             poke(0);
             armed = false;

@@ -70,8 +70,12 @@ pub fn monotonic_us() -> u64 {
 pub enum Fault {
     /// Write `bytes` of garbage onto the line.
     Garbage { at_s: f64, bytes: usize },
-    /// Answer nothing and fire no pulse for `ms`.
+    /// Answer nothing and fire no pulse for `ms` (the device hangs).
     Stall { at_s: f64, ms: u64 },
+    /// The host stalls the simulator's thread for `ms`; the device's timer,
+    /// being hardware, keeps running, so the pulses of that time still fire
+    /// (late on the wire, each with its own instant).
+    Freeze { at_s: f64, ms: u64 },
     /// Reset: counter to 0, rate back to 25 Hz, pulsing on its own.
     Reset { at_s: f64 },
     /// Remove the device node for `ms`, then create a new one at the same path.
@@ -83,12 +87,13 @@ impl Fault {
         match *self {
             Fault::Garbage { at_s, .. }
             | Fault::Stall { at_s, .. }
+            | Fault::Freeze { at_s, .. }
             | Fault::Reset { at_s }
             | Fault::Unplug { at_s, .. } => at_s,
         }
     }
 
-    /// Parses `garbage@T:N`, `stall@T:MS`, `reset@T`, `unplug@T:MS`.
+    /// Parses `garbage@T:N`, `stall@T:MS`, `freeze@T:MS`, `reset@T`, `unplug@T:MS`.
     pub fn parse(s: &str) -> Result<Fault, String> {
         let (kind, rest) = s
             .split_once('@')
@@ -114,13 +119,17 @@ impl Fault {
                 at_s,
                 ms: num("MS")?,
             }),
+            "freeze" => Ok(Fault::Freeze {
+                at_s,
+                ms: num("MS")?,
+            }),
             "reset" => Ok(Fault::Reset { at_s }),
             "unplug" => Ok(Fault::Unplug {
                 at_s,
                 ms: num("MS")?,
             }),
             _ => Err(format!(
-                "fault {s:?}: unknown kind {kind:?}, expected garbage, stall, reset or unplug"
+                "fault {s:?}: unknown kind {kind:?}, expected garbage, stall, freeze, reset or unplug"
             )),
         }
     }
@@ -286,6 +295,8 @@ struct Device {
     faults: Vec<Fault>,
     stalled_until: Option<Instant>,
     unplugged_until: Option<Instant>,
+    /// An instant and its CLOCK_MONOTONIC µs, read together.
+    clock_base: (Instant, u64),
 }
 
 impl Device {
@@ -316,6 +327,7 @@ impl Device {
             faults,
             stalled_until: None,
             unplugged_until: None,
+            clock_base: (Instant::now(), monotonic_us()),
         };
         if let Some(hz) = d.opts.autostart_hz {
             d.period = Period::for_rate(hz).unwrap_or(Period::RESET);
@@ -381,12 +393,19 @@ impl Device {
         }
     }
 
-    fn fire(&mut self, now: Instant) {
+    /// `at` on CLOCK_MONOTONIC, µs (`Instant` reads the same clock).
+    fn host_us(&self, at: Instant) -> u64 {
+        let (base, base_us) = self.clock_base;
+        base_us + at.saturating_duration_since(base).as_micros() as u64
+    }
+
+    /// Fires the pulse due at `at` (now, or earlier when catching up).
+    fn fire(&mut self, at: Instant) {
         self.pulse = self.pulse.wrapping_add(1);
         self.stats.pulses.fetch_add(1, Ordering::Relaxed);
-        self.period_start = now;
+        self.period_start = at;
         if let Some(sock) = &self.wire {
-            let msg = wire_message(self.pulse, monotonic_us());
+            let msg = wire_message(self.pulse, self.host_us(at));
             for t in &self.opts.wire {
                 let _ = sock.send_to(&msg, t);
             }
@@ -438,6 +457,7 @@ impl Device {
                 Fault::Stall { ms, .. } => {
                     self.stalled_until = Some(now + Duration::from_millis(ms))
                 }
+                Fault::Freeze { ms, .. } => std::thread::sleep(Duration::from_millis(ms)),
                 Fault::Reset { .. } => {
                     self.pulse = 0;
                     self.period = Period::RESET;
@@ -478,14 +498,14 @@ impl Device {
             self.apply_due_faults(now)?;
             let stalled = self.stalled_until.is_some();
             if self.running && !stalled && now >= self.next_pulse {
-                self.fire(now);
+                // The device's timer is hardware: it never waits for this
+                // thread. When the host stalled the simulator past one or
+                // more pulse instants, each of those pulses still fires, late
+                // on the wire but with its own instant, counter and time.
                 let p = Duration::from_secs_f64(self.period.seconds());
-                self.next_pulse += p;
-                if self.next_pulse < now {
-                    // Fell behind (a stall): the timer keeps its phase.
-                    while self.next_pulse < now {
-                        self.next_pulse += p;
-                    }
+                while self.next_pulse <= now {
+                    self.fire(self.next_pulse);
+                    self.next_pulse += p;
                 }
             } else if self.running && stalled && now >= self.next_pulse {
                 self.next_pulse += Duration::from_secs_f64(self.period.seconds());
@@ -555,6 +575,41 @@ mod tests {
         );
         assert!(Fault::parse("stall@1").unwrap_err().contains("needs :MS"));
         assert!(Fault::parse("melt@1").unwrap_err().contains("unknown kind"));
+    }
+
+    /// A host stall of the simulator (`freeze`) delays the pulses on the
+    /// wire but loses none: a hardware timer does not wait for its host.
+    #[test]
+    fn pulses_missed_while_the_simulator_was_frozen_still_fire_with_their_own_times() {
+        let dir = tempfile::tempdir().unwrap();
+        let wire = UdpSocket::bind("127.0.0.1:0").unwrap();
+        wire.set_read_timeout(Some(Duration::from_millis(500)))
+            .unwrap();
+        let mut opts = DeviceOptions::new(dir.path().join("tty"));
+        opts.autostart_hz = Some(30.0);
+        opts.wire = vec![wire.local_addr().unwrap()];
+        opts.faults = vec![Fault::Freeze { at_s: 0.2, ms: 400 }];
+        let tb = SimTriggerbox::start(opts).unwrap();
+        let mut buf = [0u8; 64];
+        let mut edges = Vec::new();
+        while edges.len() < 40 {
+            let (n, _) = wire.recv_from(&mut buf).expect("a pulse within 0.5 s");
+            edges.push(parse_wire(&buf[..n]).unwrap());
+        }
+        tb.stop().unwrap();
+        // 40 pulses span 1.3 s, the 0.4 s freeze among them.
+        let period_us = Period::for_rate(30.0).unwrap().seconds() * 1e6;
+        for w in edges.windows(2) {
+            let ((p0, t0), (p1, t1)) = (w[0], w[1]);
+            assert_eq!(p1, p0 + 1, "{edges:?}");
+            // Each edge carries its own instant, not when the wire sent it
+            // (whole microseconds: the two clock readings round apart).
+            let dt = t1 as f64 - t0 as f64;
+            assert!(
+                (dt - period_us).abs() <= 2.0,
+                "{dt} µs between pulses {p0} and {p1}"
+            );
+        }
     }
 
     #[test]
