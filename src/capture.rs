@@ -4,7 +4,7 @@
 //! whose framesets go into a bounded queue that drops the oldest when its
 //! consumer falls behind (counted), so acquisition never waits.
 
-use crate::acquire::sim::{Scene, VirtualCamera, WireListener};
+use crate::acquire::sim::{Scene, TriggerLine, VirtualCamera, WireListener};
 use crate::acquire::{self, CameraSource, CameraTask, Frame};
 use crate::clock::now_us;
 use crate::sync::{BarrierSettings, ClockView, FrameSet, FreeRunGrouper, PulseBarrier, SyncStats};
@@ -116,9 +116,9 @@ impl Capture {
             let acq = cfg.raw.acquisition.cameras.iter().find(|c| c.id == cam.id);
             match backend_of(cfg, &cam.id) {
                 Backend::Sim => {
-                    let (tx, rx) = crossbeam_channel::bounded(2);
-                    edge_txs.push(tx);
-                    let v = VirtualCamera::new(scene.clone().expect("made above"), i, rx);
+                    let (tap, line) = TriggerLine::new();
+                    edge_txs.push(tap);
+                    let v = VirtualCamera::new(scene.clone().expect("made above"), i, line);
                     unplug.push(Some(v.unplugged.clone()));
                     sources.push(Box::new(v));
                 }
@@ -134,10 +134,12 @@ impl Capture {
                             cam.id
                         )
                     })?;
-                    let (tx, rx) = crossbeam_channel::bounded(2);
-                    edge_txs.push(tx);
+                    let (tap, line) = TriggerLine::new();
+                    edge_txs.push(tap);
                     unplug.push(None);
-                    sources.push(Box::new(acquire::replay::ReplayCamera::new(reader, i, rx)));
+                    sources.push(Box::new(acquire::replay::ReplayCamera::new(
+                        reader, i, line,
+                    )));
                 }
                 Backend::V4l2 => {
                     unplug.push(None);

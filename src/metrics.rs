@@ -315,6 +315,7 @@ impl Observed {
                 ("no_buffer", ld(&c.no_buffer)),
                 ("queue_full", ld(&c.queue_full)),
                 ("bad_frame", ld(&c.bad_frames)),
+                ("missed_trigger", ld(&c.missed_triggers)),
             ] {
                 drops.push((format!("{{camera=\"{id}\",reason=\"{reason}\"}}"), v as f64));
             }

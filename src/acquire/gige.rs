@@ -153,7 +153,7 @@ impl CameraSource for GigeCamera {
         pool: &Arc<FramePool>,
         timeout: Duration,
         counters: &CameraCounters,
-        logged: &mut [bool; 4],
+        logged: &mut super::DropLog,
     ) -> Result<Option<Frame>, CameraError> {
         if self.lost.load(Ordering::Relaxed) {
             return Err(CameraError::Failed {
@@ -171,6 +171,7 @@ impl CameraSource for GigeCamera {
         let status = buf.status();
         let result = if status != BufferStatus::Success {
             // (An incomplete buffer's block id is not trusted: it may be 0.)
+            tracing::debug!(camera = %self.s.id, ?status, "incomplete buffer");
             counters.dropped(&self.s.id, DropReason::Incomplete, logged);
             self.incomplete_since_last += 1;
             None

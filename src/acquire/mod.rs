@@ -116,7 +116,17 @@ pub enum DropReason {
     Incomplete,
     /// Wrong size or pixel format.
     BadFrame,
+    /// A trigger the camera could not take (a virtual camera with
+    /// [`sim::TriggerLine::DEPTH`] edges waiting): no frame was made.
+    MissedTrigger,
 }
+
+impl DropReason {
+    pub const COUNT: usize = 5;
+}
+
+/// Which drop reasons a camera has logged (each is logged once).
+pub type DropLog = [bool; DropReason::COUNT];
 
 /// Per-camera counters.
 #[derive(Debug, Default)]
@@ -126,6 +136,7 @@ pub struct CameraCounters {
     pub queue_full: AtomicU64,
     pub incomplete: AtomicU64,
     pub bad_frames: AtomicU64,
+    pub missed_triggers: AtomicU64,
     pub opens: AtomicU64,
     pub failures: AtomicU64,
     pub connected: AtomicBool,
@@ -138,6 +149,7 @@ pub struct CameraCounts {
     pub queue_full: u64,
     pub incomplete: u64,
     pub bad_frames: u64,
+    pub missed_triggers: u64,
     pub opens: u64,
     pub failures: u64,
     pub connected: bool,
@@ -152,6 +164,7 @@ impl CameraCounters {
             queue_full: g(&self.queue_full),
             incomplete: g(&self.incomplete),
             bad_frames: g(&self.bad_frames),
+            missed_triggers: g(&self.missed_triggers),
             opens: g(&self.opens),
             failures: g(&self.failures),
             connected: self.connected.load(Ordering::Relaxed),
@@ -159,12 +172,13 @@ impl CameraCounters {
     }
 
     /// Counts a drop; logs the first of each reason for this camera.
-    pub fn dropped(&self, camera: &str, reason: DropReason, logged: &mut [bool; 4]) {
+    pub fn dropped(&self, camera: &str, reason: DropReason, logged: &mut DropLog) {
         let (c, i) = match reason {
             DropReason::NoBuffer => (&self.no_buffer, 0),
             DropReason::QueueFull => (&self.queue_full, 1),
             DropReason::Incomplete => (&self.incomplete, 2),
             DropReason::BadFrame => (&self.bad_frames, 3),
+            DropReason::MissedTrigger => (&self.missed_triggers, 4),
         };
         c.fetch_add(1, Ordering::Relaxed);
         if !logged[i] {
@@ -206,7 +220,7 @@ pub trait CameraSource: Send {
         pool: &Arc<FramePool>,
         timeout: Duration,
         counters: &CameraCounters,
-        logged: &mut [bool; 4],
+        logged: &mut DropLog,
     ) -> Result<Option<Frame>, CameraError>;
     /// Stops streaming and releases the device.
     fn close(&mut self);
@@ -257,7 +271,7 @@ pub fn spawn(
     let (trig_tx, trig_rx) = crossbeam_channel::bounded::<()>(4);
     let (c2, p2, s2, id2) = (counters.clone(), pool.clone(), stop.clone(), id.clone());
     let handle = rt.spawn_blocking(move || {
-        let mut logged = [false; 4];
+        let mut logged: DropLog = [false; DropReason::COUNT];
         let mut backoff = Duration::from_millis(100);
         let mut failure_logged = false;
         while !s2.load(Ordering::Relaxed) {

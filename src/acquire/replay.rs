@@ -9,9 +9,9 @@
 //! a triggerbox. Recording a replay reproduces the session's frames byte
 //! for byte (`tests/record.rs`).
 
-use super::{CameraCounters, CameraError, CameraSource, DropReason, Frame, FramePool};
+use super::sim::TriggerLine;
+use super::{CameraCounters, CameraError, CameraSource, DropLog, DropReason, Frame, FramePool};
 use crate::clock::now_us;
-use crossbeam_channel::Receiver;
 use std::sync::Arc;
 use std::time::Duration;
 use voxcap_core::session::SessionReader;
@@ -20,7 +20,7 @@ pub struct ReplayCamera {
     id: String,
     index: u16,
     reader: Arc<SessionReader>,
-    edges: Receiver<(u32, u64)>,
+    edges: TriggerLine,
     counter: u64,
     width: u32,
     height: u32,
@@ -29,7 +29,7 @@ pub struct ReplayCamera {
 }
 
 impl ReplayCamera {
-    pub fn new(reader: Arc<SessionReader>, index: usize, edges: Receiver<(u32, u64)>) -> Self {
+    pub fn new(reader: Arc<SessionReader>, index: usize, edges: TriggerLine) -> Self {
         let cam = &reader.rig().cameras[index];
         ReplayCamera {
             id: cam.id.clone(),
@@ -60,6 +60,7 @@ impl CameraSource for ReplayCamera {
                 ),
             });
         }
+        self.edges.open();
         Ok(())
     }
 
@@ -68,9 +69,9 @@ impl CameraSource for ReplayCamera {
         pool: &Arc<FramePool>,
         timeout: Duration,
         counters: &CameraCounters,
-        logged: &mut [bool; 4],
+        logged: &mut DropLog,
     ) -> Result<Option<Frame>, CameraError> {
-        let Ok((pulse, fired_us)) = self.edges.recv_timeout(timeout) else {
+        let Some((pulse, fired_us)) = self.edges.next(&self.id, timeout, counters, logged) else {
             return Ok(None);
         };
         self.counter += 1;

@@ -8,7 +8,7 @@
 //! person, starting with the T-pose and looping the motion. The wire
 //! datagram's pulse number only picks that instant of the scene.
 
-use super::{CameraCounters, CameraError, CameraSource, DropReason, Frame, FramePool};
+use super::{CameraCounters, CameraError, CameraSource, DropLog, DropReason, Frame, FramePool};
 use crate::clock::now_us;
 use crossbeam_channel::{Receiver, Sender};
 use simcams::render::{RenderSettings, Renderer};
@@ -148,9 +148,77 @@ fn seam_into(poses: &mut [JointPositions], loop_start: usize, seam: usize) {
     }
 }
 
+/// Edges a wire-driven camera (virtual or replayed) has not yet taken.
+///
+/// A real camera ignores a trigger that comes while it is still busy with
+/// the last one. A virtual camera is busy only while the host renders its
+/// frame, on cores it shares with the recorder, so a host stall would make
+/// it miss triggers no camera of the room would. Its edges therefore queue
+/// here, in order, up to [`TriggerLine::DEPTH`]; an edge beyond that is
+/// dropped and counted as the camera's missed trigger
+/// ([`DropReason::MissedTrigger`]), never lost silently. Edges that come
+/// while the camera is closed are discarded when it opens, uncounted: a
+/// closed camera is not acquiring (the barrier counts its missing framesets).
+pub struct TriggerLine {
+    edges: Receiver<(u32, u64)>,
+    missed: Arc<AtomicU64>,
+}
+
+/// The wire listener's end of a [`TriggerLine`].
+pub struct TriggerTap {
+    edges: Sender<(u32, u64)>,
+    missed: Arc<AtomicU64>,
+}
+
+impl TriggerLine {
+    /// Edges a camera may have waiting: half a second at 30 Hz.
+    pub const DEPTH: usize = 16;
+
+    pub fn new() -> (TriggerTap, TriggerLine) {
+        let (tx, rx) = crossbeam_channel::bounded(Self::DEPTH);
+        let missed = Arc::new(AtomicU64::new(0));
+        (
+            TriggerTap {
+                edges: tx,
+                missed: missed.clone(),
+            },
+            TriggerLine { edges: rx, missed },
+        )
+    }
+
+    /// Forgets the edges that came while the camera was closed.
+    pub fn open(&self) {
+        while self.edges.try_recv().is_ok() {}
+        self.missed.store(0, Ordering::Relaxed);
+    }
+
+    /// The next edge (pulse, host µs), waiting at most `timeout`; first
+    /// counts the edges dropped since the last call.
+    pub fn next(
+        &self,
+        camera: &str,
+        timeout: Duration,
+        counters: &CameraCounters,
+        logged: &mut DropLog,
+    ) -> Option<(u32, u64)> {
+        for _ in 0..self.missed.swap(0, Ordering::Relaxed) {
+            counters.dropped(camera, DropReason::MissedTrigger, logged);
+        }
+        self.edges.recv_timeout(timeout).ok()
+    }
+}
+
+impl TriggerTap {
+    /// Queues `edge`; a full queue drops it, counted.
+    pub fn fire(&self, edge: (u32, u64)) {
+        if let Err(crossbeam_channel::TrySendError::Full(_)) = self.edges.try_send(edge) {
+            self.missed.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
 /// Receives trigger-wire datagrams on one UDP socket and fans them out to
-/// the virtual cameras (a camera whose queue is full misses that trigger,
-/// as a camera still busy with its last exposure would).
+/// the virtual cameras' [`TriggerLine`]s.
 pub struct WireListener {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -159,10 +227,7 @@ pub struct WireListener {
 }
 
 impl WireListener {
-    pub fn start(
-        bind: SocketAddr,
-        cameras: Vec<Sender<(u32, u64)>>,
-    ) -> std::io::Result<WireListener> {
+    pub fn start(bind: SocketAddr, cameras: Vec<TriggerTap>) -> std::io::Result<WireListener> {
         let sock = UdpSocket::bind(bind)?;
         sock.set_read_timeout(Some(Duration::from_millis(50)))?;
         let addr = sock.local_addr()?;
@@ -182,7 +247,7 @@ impl WireListener {
                     };
                     r2.fetch_add(1, Ordering::Relaxed);
                     for c in &cameras {
-                        let _ = c.try_send(edge);
+                        c.fire(edge);
                     }
                 }
             })?;
@@ -210,7 +275,7 @@ pub struct VirtualCamera {
     index: u16,
     scene: Arc<Scene>,
     renderer: Option<Renderer>,
-    edges: Receiver<(u32, u64)>,
+    edges: TriggerLine,
     counter: u64,
     width: u32,
     height: u32,
@@ -220,7 +285,7 @@ pub struct VirtualCamera {
 }
 
 impl VirtualCamera {
-    pub fn new(scene: Arc<Scene>, index: usize, edges: Receiver<(u32, u64)>) -> Self {
+    pub fn new(scene: Arc<Scene>, index: usize, edges: TriggerLine) -> Self {
         let cam = &scene.rig.cameras[index];
         Self {
             id: cam.id.clone(),
@@ -256,8 +321,7 @@ impl CameraSource for VirtualCamera {
                 self.scene.settings.clone(),
             ));
         }
-        // Triggers that arrived while closed are gone.
-        while self.edges.try_recv().is_ok() {}
+        self.edges.open();
         Ok(())
     }
 
@@ -266,7 +330,7 @@ impl CameraSource for VirtualCamera {
         pool: &Arc<FramePool>,
         timeout: Duration,
         counters: &CameraCounters,
-        logged: &mut [bool; 4],
+        logged: &mut DropLog,
     ) -> Result<Option<Frame>, CameraError> {
         if self.unplugged.load(Ordering::Relaxed) {
             return Err(CameraError::Failed {
@@ -274,7 +338,7 @@ impl CameraSource for VirtualCamera {
                 reason: "unplugged".into(),
             });
         }
-        let Ok((pulse, fired_us)) = self.edges.recv_timeout(timeout) else {
+        let Some((pulse, fired_us)) = self.edges.next(&self.id, timeout, counters, logged) else {
             return Ok(None);
         };
         self.counter += 1;
@@ -307,6 +371,30 @@ impl CameraSource for VirtualCamera {
 mod tests {
     use super::*;
     use voxcap_core::skeleton::Joint;
+
+    #[test]
+    fn a_full_trigger_line_counts_the_edges_it_drops_and_keeps_the_order() {
+        let (tap, line) = TriggerLine::new();
+        let counters = CameraCounters::default();
+        let mut logged = [false; crate::acquire::DropReason::COUNT];
+        for p in 1..=TriggerLine::DEPTH as u32 + 3 {
+            tap.fire((p, 1000 * p as u64));
+        }
+        let t = Duration::from_millis(1);
+        let got: Vec<u32> = std::iter::from_fn(|| line.next("cam00", t, &counters, &mut logged))
+            .map(|e| e.0)
+            .collect();
+        assert_eq!(got, (1..=TriggerLine::DEPTH as u32).collect::<Vec<_>>());
+        assert_eq!(counters.snapshot().missed_triggers, 3);
+        assert!(logged[4]);
+        // Edges from while the camera was closed are neither kept nor counted.
+        for p in 0..TriggerLine::DEPTH as u32 + 5 {
+            tap.fire((p, 0));
+        }
+        line.open();
+        assert_eq!(line.next("cam00", t, &counters, &mut logged), None);
+        assert_eq!(counters.snapshot().missed_triggers, 3);
+    }
 
     /// The largest move of any joint from pulse `k` to `k + 1`, mm.
     fn step_mm(scene: &Scene, k: u64) -> f64 {

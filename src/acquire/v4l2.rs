@@ -235,7 +235,7 @@ mod device {
             pool: &Arc<FramePool>,
             timeout: Duration,
             counters: &CameraCounters,
-            logged: &mut [bool; 4],
+            logged: &mut crate::acquire::DropLog,
         ) -> Result<Option<Frame>, CameraError> {
             let (Some(stream), Some(decoder)) = (self.stream.as_mut(), self.decoder.as_mut())
             else {
