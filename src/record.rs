@@ -36,12 +36,15 @@ pub struct CameraReport {
     pub frames: u64,
     /// Frames written to the session.
     pub recorded: u64,
-    /// Frames dropped before the barrier (no buffer, queue full, incomplete, bad).
+    /// Frames dropped before the barrier (no buffer, queue full, incomplete,
+    /// bad, a trigger the camera missed).
     pub drops: u64,
     pub incomplete_buffers: u64,
     pub reopens: u64,
     /// Framesets it was missing from.
     pub missing: u64,
+    /// Its frames that came after their frameset had gone out.
+    pub late: u64,
     pub readded: u64,
 }
 
@@ -312,10 +315,11 @@ pub async fn record(
                 id,
                 frames: c.frames,
                 recorded: 0,
-                drops: c.no_buffer + c.queue_full + c.incomplete + c.bad_frames,
+                drops: c.no_buffer + c.queue_full + c.incomplete + c.bad_frames + c.missed_triggers,
                 incomplete_buffers: c.incomplete,
                 reopens: c.opens.saturating_sub(1),
                 missing: 0,
+                late: 0,
                 readded: 0,
             })
             .collect(),
@@ -325,6 +329,7 @@ pub async fn record(
     };
     for (i, c) in report.cameras.iter_mut().enumerate() {
         c.missing = sync.missing.get(i).copied().unwrap_or(0);
+        c.late = sync.late.get(i).copied().unwrap_or(0);
         c.readded = sync.readded.get(i).copied().unwrap_or(0);
     }
     // Completeness of what was written, from the session itself.

@@ -121,6 +121,9 @@ pub struct SyncStats {
     pub resyncs: u64,
     /// Per camera: framesets it was missing from.
     pub missing: Vec<u64>,
+    /// Per camera: its frames that came after their frameset was sent
+    /// (counted in `late_frames` too; each also left it missing there).
+    pub late: Vec<u64>,
     /// Per camera: times it went silent and came back.
     pub readded: Vec<u64>,
     /// Frames dropped while a camera settled on a new anchor (after a reopen).
@@ -272,6 +275,7 @@ impl PulseBarrier {
             first_start_us: None,
             stats: SyncStats {
                 missing: vec![0; cameras],
+                late: vec![0; cameras],
                 readded: vec![0; cameras],
                 ..Default::default()
             },
@@ -589,6 +593,7 @@ impl PulseBarrier {
         self.cams[ci].last_placed = Some((f.frame_counter, f.camera_timestamp_us, pulse));
         if pulse <= self.last_sent {
             self.stats.late_frames += 1;
+            self.stats.late[ci] += 1;
             if !self.logged_late {
                 self.logged_late = true;
                 tracing::warn!(

@@ -27,7 +27,10 @@ fn record(config: &Path, out: &Path, limit: &[&str]) -> serde_json::Value {
         .arg("--out")
         .arg(out)
         .args(limit)
-        .env("VOXCAP_LOG", "info,voxcap::sync=debug")
+        .env(
+            "VOXCAP_LOG",
+            "info,voxcap::sync=debug,voxcap::acquire::gige=debug",
+        )
         .output()
         .unwrap();
     // Shown by the test harness when the test fails.
@@ -567,7 +570,8 @@ mod gige {
             "{n} framesets over {span} pulses"
         );
         for c in report["cameras"].as_array().unwrap() {
-            let (lost, missing) = (u(&c["incomplete_buffers"]), u(&c["missing"]));
+            let (lost, missing, late) =
+                (u(&c["incomplete_buffers"]), u(&c["missing"]), u(&c["late"]));
             assert!(lost >= 5, "{c}");
             assert_eq!(
                 u(&c["drops"]),
@@ -575,12 +579,13 @@ mod gige {
                 "incomplete buffers are the only drops: {c}"
             );
             // Each frame lost (an incomplete buffer, or a block id that never
-            // arrived) costs its frameset that camera; the priming frame and
-            // frames from before S1 may be among them. (A pulse that lost all
-            // four frames has no frameset, so nobody counts it missing; a frame
-            // lost with no block id before or after it in the run, at its very
-            // start or end, shows only as missing.)
-            assert!(missing <= lost + 1 && lost <= missing + 4, "{c}");
+            // arrived) costs its frameset that camera, and so does each frame
+            // that came after its frameset went out (late, counted); the
+            // priming frame and frames from before S1 may be among the lost.
+            // (A pulse that lost all four frames has no frameset, so nobody
+            // counts it missing; a frame lost with no block id before or after
+            // it in the run, at its very start or end, shows only as missing.)
+            assert!(missing <= lost + late + 1 && lost <= missing + 4, "{c}");
             // Every frame the camera sent is accounted for, whole or lost: one
             // per pulse, plus the priming frame and any from before S1.
             let seen = u(&c["frames"]) + lost;
