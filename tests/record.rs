@@ -515,13 +515,20 @@ mod gige {
             report["write_mb_s"].as_f64().unwrap_or(0.0)
         );
         // This VM stalls now and then for over 100 ms. The 16 fake cameras
-        // run in one simulator process, so such a stall makes every one of
-        // them miss the same triggers (their exposure timestamps say so) and
-        // delivers other frames past the deadline. Then completeness cannot
-        // hold and is not asserted; where every frame went still is.
+        // run in one simulator process, so a long stall makes every one of
+        // them miss the same triggers (their exposure timestamps say so), or
+        // (since the simulated triggerbox fires the pulses of a stall after
+        // it) go silent together past the barrier's live timeout and settle
+        // again, and delivers other frames past the deadline. Then
+        // completeness cannot hold and is not asserted; where every frame
+        // went still is. (Seen with four busy loops on the two cores: the
+        // simulator answered nothing for 2.6 s.)
         let pulses = u(&report["pulse_last"]) - u(&report["pulse_first"]) + 1;
         let cams = report["cameras"].as_array().unwrap();
-        let simulator_stalled = cams.iter().all(|c| u(&c["frames"]) < pulses + 1);
+        let simulator_stalled = cams.iter().all(|c| u(&c["frames"]) < pulses + 1)
+            || cams
+                .iter()
+                .all(|c| u(&c["readded"]) >= 1 && u(&c["reopens"]) == 0);
         let r = if simulator_stalled {
             eprintln!(
                 "the simulated room stalled (every fake camera missed triggers): sync {}",
