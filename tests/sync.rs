@@ -77,6 +77,19 @@ fn run(events: &[Event], cams: usize, clk: ClockView) -> (Vec<FrameSet>, PulseBa
     (out, b)
 }
 
+/// Framesets of pulses 1..=n, each complete, each frame on its own pulse
+/// (camera `c`'s frame of pulse `p` has counter `counter_base * c + p`).
+fn assert_complete_on_own_pulses(out: &[FrameSet], n: usize, counter_base: u64) {
+    assert_eq!(out.len(), n);
+    for (i, fs) in out.iter().enumerate() {
+        assert_eq!(fs.pulse, i as u64 + 1);
+        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
+        for f in fs.frames.iter().flatten() {
+            assert_eq!(f.frame_counter - counter_base * f.camera as u64, fs.pulse);
+        }
+    }
+}
+
 #[test]
 fn every_frame_lands_on_its_pulse() {
     // 4 cameras, 60 pulses, arrival 2–9 ms after the pulse, counters from
@@ -199,14 +212,7 @@ fn a_host_stall_that_delays_every_exposure_is_no_skipped_trigger() {
         let stall = if p == 40 { 0.8 * PERIOD } else { 0.0 };
         start as f64 + p as f64 * PERIOD + stall + 40.0 * c as f64
     });
-    assert_eq!(out.len(), 60);
-    for (i, fs) in out.iter().enumerate() {
-        assert_eq!(fs.pulse, i as u64 + 1);
-        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
-        for f in fs.frames.iter().flatten() {
-            assert_eq!(f.frame_counter - 100 * f.camera as u64, fs.pulse);
-        }
-    }
+    assert_complete_on_own_pulses(&out, 60, 100);
     assert_eq!(
         (
             b.stats.resyncs,
@@ -277,14 +283,7 @@ fn a_late_first_frame_lands_on_its_own_pulse() {
     }
     ev.sort_by_key(|e| e.2);
     let (out, b) = run(&ev, 4, clock(1, start));
-    assert_eq!(out.len(), 30);
-    for (i, fs) in out.iter().enumerate() {
-        assert_eq!(fs.pulse, i as u64 + 1);
-        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
-        for f in fs.frames.iter().flatten() {
-            assert_eq!(f.frame_counter - 1000 * f.camera as u64, fs.pulse);
-        }
-    }
+    assert_complete_on_own_pulses(&out, 30, 1000);
     assert_eq!(
         (
             b.stats.duplicate_frames,
@@ -314,14 +313,7 @@ fn a_frame_exposed_before_the_start_that_arrives_late_is_stale_not_pulse_1() {
     }
     ev.sort_by_key(|e| e.2);
     let (out, b) = run(&ev, 4, clock(1, start));
-    assert_eq!(out.len(), 30);
-    for (i, fs) in out.iter().enumerate() {
-        assert_eq!(fs.pulse, i as u64 + 1);
-        assert!(fs.complete(), "pulse {} incomplete", fs.pulse);
-        for f in fs.frames.iter().flatten() {
-            assert_eq!(f.frame_counter - 1000 * f.camera as u64, fs.pulse);
-        }
-    }
+    assert_complete_on_own_pulses(&out, 30, 1000);
     assert_eq!(
         (b.stats.stale_frames, b.stats.late_frames, b.stats.resyncs),
         (1, 0, 0)
