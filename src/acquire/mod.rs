@@ -122,7 +122,20 @@ pub enum DropReason {
 }
 
 impl DropReason {
-    pub const COUNT: usize = 5;
+    /// Every reason, in the order of [`DropReason::index`].
+    pub const ALL: [DropReason; 5] = [
+        DropReason::NoBuffer,
+        DropReason::QueueFull,
+        DropReason::Incomplete,
+        DropReason::BadFrame,
+        DropReason::MissedTrigger,
+    ];
+    pub const COUNT: usize = Self::ALL.len();
+
+    /// This reason's place in a [`DropLog`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
 }
 
 /// Which drop reasons a camera has logged (each is logged once).
@@ -173,16 +186,16 @@ impl CameraCounters {
 
     /// Counts a drop; logs the first of each reason for this camera.
     pub fn dropped(&self, camera: &str, reason: DropReason, logged: &mut DropLog) {
-        let (c, i) = match reason {
-            DropReason::NoBuffer => (&self.no_buffer, 0),
-            DropReason::QueueFull => (&self.queue_full, 1),
-            DropReason::Incomplete => (&self.incomplete, 2),
-            DropReason::BadFrame => (&self.bad_frames, 3),
-            DropReason::MissedTrigger => (&self.missed_triggers, 4),
+        let c = match reason {
+            DropReason::NoBuffer => &self.no_buffer,
+            DropReason::QueueFull => &self.queue_full,
+            DropReason::Incomplete => &self.incomplete,
+            DropReason::BadFrame => &self.bad_frames,
+            DropReason::MissedTrigger => &self.missed_triggers,
         };
         c.fetch_add(1, Ordering::Relaxed);
-        if !logged[i] {
-            logged[i] = true;
+        if !logged[reason.index()] {
+            logged[reason.index()] = true;
             tracing::warn!(
                 camera,
                 ?reason,
@@ -343,6 +356,30 @@ pub fn spawn(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_drop_reason_is_logged_once_in_its_own_slot() {
+        for (i, r) in DropReason::ALL.into_iter().enumerate() {
+            assert_eq!(r.index(), i);
+            let counters = CameraCounters::default();
+            let mut logged: DropLog = [false; DropReason::COUNT];
+            counters.dropped("cam00", r, &mut logged);
+            counters.dropped("cam00", r, &mut logged);
+            let mut want: DropLog = [false; DropReason::COUNT];
+            want[i] = true;
+            assert_eq!(logged, want, "{r:?}");
+            let c = counters.snapshot();
+            let counted = [
+                c.no_buffer,
+                c.queue_full,
+                c.incomplete,
+                c.bad_frames,
+                c.missed_triggers,
+            ];
+            assert_eq!(counted.iter().sum::<u64>(), 2, "{r:?}");
+            assert_eq!(counted[i], 2, "{r:?}");
+        }
+    }
 
     #[test]
     fn pool_recycles_and_runs_dry() {

@@ -376,7 +376,7 @@ mod tests {
     fn a_full_trigger_line_counts_the_edges_it_drops_and_keeps_the_order() {
         let (tap, line) = TriggerLine::new();
         let counters = CameraCounters::default();
-        let mut logged = [false; crate::acquire::DropReason::COUNT];
+        let mut logged = [false; DropReason::COUNT];
         for p in 1..=TriggerLine::DEPTH as u32 + 3 {
             tap.fire((p, 1000 * p as u64));
         }
@@ -386,7 +386,10 @@ mod tests {
             .collect();
         assert_eq!(got, (1..=TriggerLine::DEPTH as u32).collect::<Vec<_>>());
         assert_eq!(counters.snapshot().missed_triggers, 3);
-        assert!(logged[4]);
+        assert_eq!(
+            logged.map(u8::from),
+            DropReason::ALL.map(|r| u8::from(r == DropReason::MissedTrigger))
+        );
         // Edges from while the camera was closed are neither kept nor counted.
         for p in 0..TriggerLine::DEPTH as u32 + 5 {
             tap.fire((p, 0));
