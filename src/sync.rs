@@ -419,27 +419,7 @@ impl PulseBarrier {
                 return;
             }
             let held = std::mem::take(&mut cam.held);
-            let c0 = held
-                .iter()
-                .map(|(h, _)| h.frame_counter)
-                .fold(f.frame_counter, u64::min);
-            let p0 = anchor_pulse(
-                c0,
-                held.iter()
-                    .map(|(h, p)| (h.frame_counter, *p))
-                    .chain([(f.frame_counter, by_clock)]),
-            );
-            cam.anchor = Some((c0, p0));
-            for (h, _) in held {
-                let p = p0 + h.frame_counter as i64 - c0 as i64;
-                if p < 1 {
-                    // Its counter puts it before pulse 1: it answered a
-                    // trigger from before the start, however late it came.
-                    self.stats.stale_frames += 1;
-                } else if self.place(ci, h, p, clock) {
-                    self.complete_upto(p, out);
-                }
-            }
+            self.anchor_and_place_held(ci, held, Some((f.frame_counter, by_clock)), clock, out);
         }
         if let (Some(d), Some((c0, p0))) = (&self.cams[ci].doubt, self.cams[ci].anchor) {
             // The frame after a doubtful one settles it: back on the old
@@ -656,14 +636,37 @@ impl PulseBarrier {
                 continue;
             }
             let held = std::mem::take(&mut self.cams[ci].held);
-            let c0 = held.iter().map(|(h, _)| h.frame_counter).min().unwrap_or(0);
-            let p0 = anchor_pulse(c0, held.iter().map(|(h, p)| (h.frame_counter, *p)));
-            self.cams[ci].anchor = Some((c0, p0));
-            for (h, _) in held {
-                let p = p0 + h.frame_counter as i64 - c0 as i64;
-                if self.place(ci, h, p, &clock) {
-                    self.complete_upto(p, out);
-                }
+            self.anchor_and_place_held(ci, held, None, &clock, out);
+        }
+    }
+
+    /// Anchors camera `ci`'s counter on its held first frames (and `newest`,
+    /// the (counter, clock's pulse) of a frame that came with them, placed
+    /// by the caller) and places them. A held frame that the anchor puts
+    /// before pulse 1 answered a trigger from before the start, however
+    /// late it came: it is stale.
+    fn anchor_and_place_held(
+        &mut self,
+        ci: usize,
+        held: Vec<(Frame, i64)>,
+        newest: Option<(u64, i64)>,
+        clock: &ClockView,
+        out: &mut Vec<FrameSet>,
+    ) {
+        let counted = || {
+            held.iter()
+                .map(|(h, p)| (h.frame_counter, *p))
+                .chain(newest)
+        };
+        let c0 = counted().map(|(c, _)| c).min().unwrap_or(0);
+        let p0 = anchor_pulse(c0, counted());
+        self.cams[ci].anchor = Some((c0, p0));
+        for (h, _) in held {
+            let p = p0 + h.frame_counter as i64 - c0 as i64;
+            if p < 1 {
+                self.stats.stale_frames += 1;
+            } else if self.place(ci, h, p, clock) {
+                self.complete_upto(p, out);
             }
         }
     }

@@ -320,6 +320,41 @@ fn a_frame_exposed_before_the_start_that_arrives_late_is_stale_not_pulse_1() {
     );
 }
 
+#[test]
+fn a_stale_first_frame_of_a_camera_that_goes_silent_is_stale_too() {
+    // As above, but camera 3 sends only its frame from before the start and
+    // its frame of pulse 1, then nothing: too few to hold, they are placed
+    // when overdue, on the anchor they give. The first is stale there too,
+    // not a late frame of pulse 0.
+    let start = 10_000_000u64;
+    let mut ev: Vec<Event> = vec![
+        (3, 3000, start + (0.8 * PERIOD) as u64, 0),
+        (3, 3001, start + PERIOD as u64 + 3_900, 1),
+    ];
+    for p in 1..=30u64 {
+        for c in 0..3u16 {
+            let t = start + (p as f64 * PERIOD) as u64 + 3_000 + 300 * c as u64;
+            ev.push((c, 1000 * c as u64 + p, t, p));
+        }
+    }
+    ev.sort_by_key(|e| e.2);
+    let (out, b) = run(&ev, 4, clock(1, start));
+    assert_eq!(out.len(), 30);
+    assert_eq!(
+        (b.stats.stale_frames, b.stats.late_frames, b.stats.complete),
+        (1, 0, 1),
+        "{:?}",
+        b.stats
+    );
+    // Pulse 1 is whole, with camera 3's frame of pulse 1; the rest lack it.
+    assert!(out[0].complete());
+    assert_eq!(
+        out[0].frames[3].as_ref().map(|f| f.frame_counter),
+        Some(3001)
+    );
+    assert_eq!(b.stats.missing, vec![0, 0, 0, 29]);
+}
+
 /// Lateness (in periods) of camera `c`'s frame of pulse `p` after a start:
 /// as the 16 fake GigE cameras at 648×490 were seen on a loaded 2-core
 /// machine, where the first frames came 0.4–1.8 periods after their pulse
