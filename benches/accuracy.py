@@ -94,14 +94,32 @@ def evaluate(bins, work, rig, motion, seed, keep):
         "p95_mm": acc["p95_mm"],
         "max_mm": acc["max_mm"],
         "lost_frames": acc["lost_frames"],
+        "lost_by_joint": acc.get("lost_by_joint", {}),
+        "lost_spans": acc.get("lost_spans", []),
         "track_p50_ms": r["stage_ms"]["track"]["p50"],
     }
 
 
+def spans_text(spans):
+    """A session's lost spans, e.g. `128-148 r_hand 21, r_elbow 3`."""
+    out = []
+    for s in spans:
+        a, b = s["first_pulse"], s["last_pulse"]
+        where = f"{a}" if a == b else f"{a}-{b}"
+        joints = ", ".join(f"{j} {n}" for j, n in sorted(s["joints"].items(), key=lambda kv: -kv[1]))
+        out.append(f"{where} {joints}")
+    return "; ".join(out)
+
+
 def summary(rows):
     m = [r["mpjpe_mm"] for r in rows]
+    by_joint = {}
+    for r in rows:
+        for j, n in r["lost_by_joint"].items():
+            by_joint[j] = by_joint.get(j, 0) + n
     return {
         "sessions": len(rows),
+        "lost_by_joint": dict(sorted(by_joint.items(), key=lambda kv: -kv[1])),
         "mpjpe_mm": statistics.fmean(m),
         "mean_p95_mm": statistics.fmean(r["p95_mm"] for r in rows),
         "lost_frames": sum(r["lost_frames"] for r in rows),
@@ -138,6 +156,8 @@ def main():
                 f"max {r['max_mm']:7.1f}  lost {r['lost_frames']:4}  track p50 {r['track_p50_ms']:5.1f} ms",
                 flush=True,
             )
+            if r["lost_spans"]:
+                print(f"{'':24} lost: {spans_text(r['lost_spans'])}", flush=True)
             rows.append(r)
         s = summary(rows)
         out["sessions"] += rows
@@ -148,6 +168,9 @@ def main():
             f"track p50 {s['track_p50_ms']:.1f} ms)",
             flush=True,
         )
+        if s["lost_by_joint"]:
+            joints = ", ".join(f"{j} {n}" for j, n in s["lost_by_joint"].items())
+            print(f"   frames each joint was over 150 mm off: {joints}", flush=True)
     if a.json:
         a.json.write_text(json.dumps(out, indent=1) + "\n")
 

@@ -45,6 +45,23 @@ pub struct Accuracy {
     /// Frames with any joint more than 150 mm off.
     pub lost_frames: usize,
     pub per_joint_mm: BTreeMap<String, f64>,
+    /// For each joint that was ever more than 150 mm off, in how many frames.
+    pub lost_by_joint: BTreeMap<String, usize>,
+    /// The lost frames as runs of consecutive pulses, in order.
+    pub lost_spans: Vec<LostSpan>,
+}
+
+/// A run of consecutive lost frames.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct LostSpan {
+    /// The first and last pulse of the run (both lost).
+    pub first_pulse: u64,
+    pub last_pulse: u64,
+    /// Each joint more than 150 mm off somewhere in the run: in how many of
+    /// its frames.
+    pub joints: BTreeMap<String, usize>,
+    /// The largest joint error in the run, mm.
+    pub max_mm: f64,
 }
 
 /// Accumulates joint errors.
@@ -54,24 +71,47 @@ pub struct AccuracyMeter {
     per_joint: Vec<Vec<f64>>,
     frame_mean: Vec<f64>,
     lost: usize,
+    lost_by_joint: [usize; Joint::ALL.len()],
+    spans: Vec<LostSpan>,
 }
 
 impl AccuracyMeter {
-    pub fn add(&mut self, est: &JointPositions, truth: &JointPositions) -> f64 {
+    /// Adds the frame of `pulse` (pulses come in increasing order) and
+    /// returns its mean joint error, mm.
+    pub fn add(&mut self, pulse: u64, est: &JointPositions, truth: &JointPositions) -> f64 {
         if self.per_joint.is_empty() {
             self.per_joint = vec![Vec::new(); Joint::ALL.len()];
         }
         let mut worst = 0.0f64;
         let mut sum = 0.0;
+        let mut off = [false; Joint::ALL.len()];
         for j in Joint::ALL {
             let e = (est.get(j) - truth.get(j)).length();
             self.errors.push(e);
             self.per_joint[j.index()].push(e);
             worst = worst.max(e);
             sum += e;
+            off[j.index()] = e > LOST_MM;
         }
         if worst > LOST_MM {
             self.lost += 1;
+            let joins = self
+                .spans
+                .last()
+                .is_some_and(|s| s.last_pulse.checked_add(1) == Some(pulse));
+            if !joins {
+                self.spans.push(LostSpan {
+                    first_pulse: pulse,
+                    ..LostSpan::default()
+                });
+            }
+            let span = self.spans.last_mut().expect("a span was just pushed");
+            span.last_pulse = pulse;
+            span.max_mm = span.max_mm.max(worst);
+            for j in Joint::ALL.into_iter().filter(|j| off[j.index()]) {
+                self.lost_by_joint[j.index()] += 1;
+                *span.joints.entry(j.name().to_string()).or_default() += 1;
+            }
         }
         let mean = sum / Joint::ALL.len() as f64;
         self.frame_mean.push(mean);
@@ -96,6 +136,12 @@ impl AccuracyMeter {
                     )
                 })
                 .collect(),
+            lost_by_joint: Joint::ALL
+                .iter()
+                .filter(|j| self.lost_by_joint[j.index()] > 0)
+                .map(|j| (j.name().to_string(), self.lost_by_joint[j.index()]))
+                .collect(),
+            lost_spans: self.spans.clone(),
         }
     }
 }
@@ -174,15 +220,66 @@ mod tests {
     fn accuracy_counts_lost_frames() {
         let mut m = AccuracyMeter::default();
         let t = JointPositions::default();
-        m.add(&t.translated(DVec3::new(10.0, 0.0, 0.0)), &t);
+        m.add(7, &t.translated(DVec3::new(10.0, 0.0, 0.0)), &t);
         let mut far = t;
         far.set(Joint::LHand, DVec3::new(200.0, 0.0, 0.0));
-        m.add(&far, &t);
+        m.add(8, &far, &t);
         let r = m.result();
         assert_eq!(r.frames, 2);
         assert_eq!(r.lost_frames, 1);
         assert!((r.max_mm - 200.0).abs() < 1e-9);
         assert!((r.per_joint_mm["l_hand"] - 105.0).abs() < 1e-9);
         assert!((r.mpjpe_mm - (10.0 * 18.0 + 200.0) / 36.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn lost_frames_are_listed_as_runs_of_pulses_with_their_joints() {
+        let mut m = AccuracyMeter::default();
+        let t = JointPositions::default();
+        let off = |joints: &[(Joint, f64)]| {
+            let mut p = t;
+            for (j, x) in joints {
+                p.set(*j, DVec3::new(*x, 0.0, 0.0));
+            }
+            p
+        };
+        let frames = [
+            (1, off(&[])),
+            (2, off(&[(Joint::RHand, 160.0)])),
+            (3, off(&[(Joint::RHand, 300.0), (Joint::RElbow, 151.0)])),
+            (4, off(&[(Joint::RElbow, 149.0)])),
+            // A gap in the pulses (a dropped frameset) ends a run too.
+            (6, off(&[(Joint::LFoot, 170.0)])),
+            (7, off(&[(Joint::LFoot, 180.0)])),
+        ];
+        for (pulse, est) in &frames {
+            m.add(*pulse, est, &t);
+        }
+        let r = m.result();
+        assert_eq!(r.lost_frames, 4);
+        let n = |v: &[(&str, usize)]| -> BTreeMap<String, usize> {
+            v.iter().map(|(k, c)| (k.to_string(), *c)).collect()
+        };
+        assert_eq!(
+            r.lost_by_joint,
+            n(&[("r_hand", 2), ("r_elbow", 1), ("l_foot", 2)])
+        );
+        assert_eq!(
+            r.lost_spans,
+            vec![
+                LostSpan {
+                    first_pulse: 2,
+                    last_pulse: 3,
+                    joints: n(&[("r_hand", 2), ("r_elbow", 1)]),
+                    max_mm: 300.0,
+                },
+                LostSpan {
+                    first_pulse: 6,
+                    last_pulse: 7,
+                    joints: n(&[("l_foot", 2)]),
+                    max_mm: 180.0,
+                },
+            ]
+        );
     }
 }

@@ -234,7 +234,7 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                 if let (Some(tp), Some(first)) = (truth.get(&c.pulse), first_truth_pulse) {
                     let after = (c.pulse - first) as f64 / rate;
                     if after >= opts.skip_s {
-                        acc.add(&out.joints, tp);
+                        acc.add(c.pulse, &out.joints, tp);
                     }
                 }
                 if let Some(w) = poses_out.as_mut() {

@@ -74,10 +74,22 @@ fn assert_floors(r: &Report, motion: &str, mpjpe: f64, p95: f64, max_lost: usize
         a.mpjpe_mm
     );
     assert!(a.p95_mm <= p95, "{motion}: p95 {:.1} mm > {p95}", a.p95_mm);
+    // The lost frames' runs are the lost frames, each counted once.
+    let in_spans: u64 = a
+        .lost_spans
+        .iter()
+        .map(|s| s.last_pulse - s.first_pulse + 1)
+        .sum();
+    assert_eq!(
+        in_spans, a.lost_frames as u64,
+        "{motion}: {:?}",
+        a.lost_spans
+    );
     assert!(
         a.lost_frames <= max_lost,
-        "{motion}: {} frames with a joint over 150 mm off",
-        a.lost_frames
+        "{motion}: {} frames with a joint over 150 mm off, at {:?}",
+        a.lost_frames,
+        a.lost_spans
     );
     // Table I: both predictors were measured on every tracked frameset.
     assert!(
@@ -837,7 +849,7 @@ fn an_empty_room_ends_the_track_and_the_next_t_pose_starts_another() {
     let Step::Tracked(out) = tracking.step(walk.carve(i)).0 else {
         panic!("the second track did not track");
     };
-    let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(&out.joints, &truth);
+    let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(0, &out.joints, &truth);
     assert!(mpjpe < 40.0, "second track {mpjpe:.1} mm from the truth");
     let second = tracking.tracker.as_ref().unwrap();
     let total = tracking.recoveries();
@@ -882,6 +894,6 @@ fn a_collapsed_fit_is_restarted_from_a_t_pose() {
     assert_eq!(tracking.recoveries().reanchors, 1);
     assert!(!out.lost);
     assert_eq!(tracking.tracker.as_ref().unwrap().profile(), &profile);
-    let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(&out.joints, &truth);
+    let mpjpe = voxcap::evaluate::AccuracyMeter::default().add(0, &out.joints, &truth);
     assert!(mpjpe < 40.0, "restarted fit {mpjpe:.1} mm from the truth");
 }
