@@ -294,6 +294,17 @@ fn a_late_first_frame_lands_on_its_own_pulse() {
     );
 }
 
+/// Cameras `0..cams` on time for pulses `1..=pulses`: each frame 3 ms
+/// (plus 0.3 ms a camera) after its pulse, counters from `1000 · camera`.
+fn on_time(start: u64, pulses: u64, cams: u16) -> impl Iterator<Item = Event> {
+    (1..=pulses).flat_map(move |p| {
+        (0..cams).map(move |c| {
+            let t = start + (p as f64 * PERIOD) as u64 + 3_000 + 300 * c as u64;
+            (c, 1000 * c as u64 + p, t, p)
+        })
+    })
+}
+
 #[test]
 fn a_frame_exposed_before_the_start_that_arrives_late_is_stale_not_pulse_1() {
     // Camera 3 sent no frame before the start gap (it opened just before
@@ -305,12 +316,7 @@ fn a_frame_exposed_before_the_start_that_arrives_late_is_stale_not_pulse_1() {
     // frames one pulse early each.)
     let start = 10_000_000u64;
     let mut ev: Vec<Event> = vec![(3, 3000, start + (0.8 * PERIOD) as u64, 0)];
-    for p in 1..=30u64 {
-        for c in 0..4u16 {
-            let t = start + (p as f64 * PERIOD) as u64 + 3_000 + 300 * c as u64;
-            ev.push((c, 1000 * c as u64 + p, t, p));
-        }
-    }
+    ev.extend(on_time(start, 30, 4));
     ev.sort_by_key(|e| e.2);
     let (out, b) = run(&ev, 4, clock(1, start));
     assert_complete_on_own_pulses(&out, 30, 1000);
@@ -331,12 +337,7 @@ fn a_stale_first_frame_of_a_camera_that_goes_silent_is_stale_too() {
         (3, 3000, start + (0.8 * PERIOD) as u64, 0),
         (3, 3001, start + PERIOD as u64 + 3_900, 1),
     ];
-    for p in 1..=30u64 {
-        for c in 0..3u16 {
-            let t = start + (p as f64 * PERIOD) as u64 + 3_000 + 300 * c as u64;
-            ev.push((c, 1000 * c as u64 + p, t, p));
-        }
-    }
+    ev.extend(on_time(start, 30, 3));
     ev.sort_by_key(|e| e.2);
     let (out, b) = run(&ev, 4, clock(1, start));
     assert_eq!(out.len(), 30);
