@@ -186,6 +186,15 @@ impl CameraCounters {
 
     /// Counts a drop; logs the first of each reason for this camera.
     pub fn dropped(&self, camera: &str, reason: DropReason, logged: &mut DropLog) {
+        self.dropped_n(camera, reason, 1, logged);
+    }
+
+    /// Counts `n` drops of one reason at once (a backlog found in one
+    /// look); logs as [`Self::dropped`] does, and does nothing for 0.
+    pub fn dropped_n(&self, camera: &str, reason: DropReason, n: u64, logged: &mut DropLog) {
+        if n == 0 {
+            return;
+        }
         let c = match reason {
             DropReason::NoBuffer => &self.no_buffer,
             DropReason::QueueFull => &self.queue_full,
@@ -193,7 +202,7 @@ impl CameraCounters {
             DropReason::BadFrame => &self.bad_frames,
             DropReason::MissedTrigger => &self.missed_triggers,
         };
-        c.fetch_add(1, Ordering::Relaxed);
+        c.fetch_add(n, Ordering::Relaxed);
         if !logged[reason.index()] {
             logged[reason.index()] = true;
             tracing::warn!(
@@ -379,6 +388,26 @@ mod tests {
             assert_eq!(counted.iter().sum::<u64>(), 2, "{r:?}");
             assert_eq!(counted[i], 2, "{r:?}");
         }
+    }
+
+    #[test]
+    fn a_backlog_of_drops_counts_in_one_call_and_logs_once() {
+        let counters = CameraCounters::default();
+        let mut logged: DropLog = [false; DropReason::COUNT];
+        counters.dropped_n("cam00", DropReason::MissedTrigger, 0, &mut logged);
+        assert_eq!(logged, [false; DropReason::COUNT], "no drop, no log");
+        assert_eq!(counters.snapshot().missed_triggers, 0);
+        counters.dropped_n(
+            "cam00",
+            DropReason::MissedTrigger,
+            5_000_000_000,
+            &mut logged,
+        );
+        counters.dropped("cam00", DropReason::MissedTrigger, &mut logged);
+        let i = DropReason::MissedTrigger.index();
+        assert!(logged[i]);
+        assert_eq!(logged.iter().filter(|l| **l).count(), 1);
+        assert_eq!(counters.snapshot().missed_triggers, 5_000_000_001);
     }
 
     #[test]

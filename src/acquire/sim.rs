@@ -201,9 +201,8 @@ impl TriggerLine {
         counters: &CameraCounters,
         logged: &mut DropLog,
     ) -> Option<(u32, u64)> {
-        for _ in 0..self.missed.swap(0, Ordering::Relaxed) {
-            counters.dropped(camera, DropReason::MissedTrigger, logged);
-        }
+        let missed = self.missed.swap(0, Ordering::Relaxed);
+        counters.dropped_n(camera, DropReason::MissedTrigger, missed, logged);
         self.edges.recv_timeout(timeout).ok()
     }
 }
