@@ -96,18 +96,21 @@ def evaluate(bins, work, rig, motion, seed, keep):
         "lost_frames": acc["lost_frames"],
         "lost_by_joint": acc.get("lost_by_joint", {}),
         "lost_spans": acc.get("lost_spans", []),
+        "tunnelled_frames": acc.get("tunnelled_frames", 0),
+        "lost_tunnelled": acc.get("lost_tunnelled", 0),
         "track_p50_ms": r["stage_ms"]["track"]["p50"],
     }
 
 
 def spans_text(spans):
-    """A session's lost spans, e.g. `128-148 r_hand 21, r_elbow 3`."""
+    """A session's lost spans, e.g. `128-148 r_hand 21, r_elbow 3 (tunnelled 9)`."""
     out = []
     for s in spans:
         a, b = s["first_pulse"], s["last_pulse"]
         where = f"{a}" if a == b else f"{a}-{b}"
         joints = ", ".join(f"{j} {n}" for j, n in sorted(s["joints"].items(), key=lambda kv: -kv[1]))
-        out.append(f"{where} {joints}")
+        tunnelled = f" (tunnelled {s['tunnelled']})" if s.get("tunnelled") else ""
+        out.append(f"{where} {joints}{tunnelled}")
     return "; ".join(out)
 
 
@@ -123,6 +126,8 @@ def summary(rows):
         "mpjpe_mm": statistics.fmean(m),
         "mean_p95_mm": statistics.fmean(r["p95_mm"] for r in rows),
         "lost_frames": sum(r["lost_frames"] for r in rows),
+        "tunnelled_frames": sum(r["tunnelled_frames"] for r in rows),
+        "lost_tunnelled": sum(r["lost_tunnelled"] for r in rows),
         "worst_mpjpe_mm": max(m),
         "over_30_mm": sum(x > 30.0 for x in m),
         "track_p50_ms": statistics.median(r["track_p50_ms"] for r in rows),
@@ -166,6 +171,11 @@ def main():
             f"== {n} x{s['sessions']}: {s['mpjpe_mm']:.1f} / {s['mean_p95_mm']:.1f} / {s['lost_frames']} "
             f"(MPJPE / mean p95 / lost; worst {s['worst_mpjpe_mm']:.1f}, {s['over_30_mm']} over 30 mm; "
             f"track p50 {s['track_p50_ms']:.1f} ms)",
+            flush=True,
+        )
+        print(
+            f"   hull tunnelled through the true torso: {s['tunnelled_frames']} frames, "
+            f"{s['lost_tunnelled']} of the {s['lost_frames']} lost",
             flush=True,
         )
         if s["lost_by_joint"]:

@@ -2,6 +2,7 @@
 //! errors of the paper's Table I, and stage timings — the figures of
 //! `voxcap replay --report`.
 
+use glam::DVec3;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use voxcap_core::skeleton::{Joint, JointPositions};
@@ -49,6 +50,12 @@ pub struct Accuracy {
     pub lost_by_joint: BTreeMap<String, usize>,
     /// The lost frames as runs of consecutive pulses, in order.
     pub lost_spans: Vec<LostSpan>,
+    /// Frames whose hull is tunnelled through the true torso (see
+    /// [`torso_core_holes`]; over [`TUNNEL_FRACTION`] of its core empty): a
+    /// reconstruction fault, not the tracker's.
+    pub tunnelled_frames: usize,
+    /// Of the lost frames, those with a tunnelled torso.
+    pub lost_tunnelled: usize,
 }
 
 /// A run of consecutive lost frames.
@@ -62,6 +69,8 @@ pub struct LostSpan {
     pub joints: BTreeMap<String, usize>,
     /// The largest joint error in the run, mm.
     pub max_mm: f64,
+    /// Frames of the run whose hull is tunnelled through the true torso.
+    pub tunnelled: usize,
 }
 
 /// Accumulates joint errors.
@@ -73,6 +82,8 @@ pub struct AccuracyMeter {
     lost: usize,
     lost_by_joint: [usize; Joint::ALL.len()],
     spans: Vec<LostSpan>,
+    tunnelled: usize,
+    lost_tunnelled: usize,
 }
 
 impl AccuracyMeter {
@@ -118,6 +129,19 @@ impl AccuracyMeter {
         mean
     }
 
+    /// Records the empty fraction of the true torso's core in the hull of
+    /// the frame just added (`pulse`, as given to [`Self::add`]).
+    pub fn add_torso_holes(&mut self, pulse: u64, empty_fraction: f64) {
+        if empty_fraction <= TUNNEL_FRACTION {
+            return;
+        }
+        self.tunnelled += 1;
+        if let Some(span) = self.spans.last_mut().filter(|s| s.last_pulse == pulse) {
+            span.tunnelled += 1;
+            self.lost_tunnelled += 1;
+        }
+    }
+
     pub fn result(&self) -> Accuracy {
         let n = self.errors.len().max(1) as f64;
         Accuracy {
@@ -142,8 +166,52 @@ impl AccuracyMeter {
                 .map(|j| (j.name().to_string(), self.lost_by_joint[j.index()]))
                 .collect(),
             lost_spans: self.spans.clone(),
+            tunnelled_frames: self.tunnelled,
+            lost_tunnelled: self.lost_tunnelled,
         }
     }
+}
+
+/// A frame's hull counts as tunnelled through the torso when more than this
+/// fraction of the true torso's core is empty.
+pub const TUNNEL_FRACTION: f64 = 0.01;
+
+/// The fraction of the true torso's core that `occupied` (a point in the
+/// world, mm → whether the hull holds it) leaves empty: points every 10 mm
+/// within 70 mm of the line from the root to the breast, from 0.3 to 0.95
+/// of its length. Any adult chest and waist is deeper than that (the
+/// simulated person's waist is 95 mm half-deep, its chest 105 mm), so a
+/// visual hull, which contains the body, holds all of them; an empty one
+/// lies in a tunnel carved by a silhouette's hole. In the CMU crouch
+/// (131_01 through paper16) one camera's mask loses the dark underside of
+/// the head against the floor, and the tunnel behind it fills the core of
+/// the upper torso with surface voxels that the fit then avoids.
+pub fn torso_core_holes(truth: &JointPositions, occupied: impl Fn(DVec3) -> bool) -> f64 {
+    let root = truth.get(Joint::Root);
+    let spine = truth.get(Joint::Breast) - root;
+    let len = spine.length();
+    let Some(up) = spine.try_normalize() else {
+        return 0.0;
+    };
+    let (across, depth) = up.any_orthonormal_pair();
+    let (mut n, mut empty) = (0u32, 0u32);
+    let mut a = 0.3 * len;
+    while a <= 0.95 * len {
+        for x in (-70..=70).step_by(10) {
+            for y in (-70..=70).step_by(10) {
+                if x * x + y * y > 70 * 70 {
+                    continue;
+                }
+                n += 1;
+                let p = root + up * a + across * x as f64 + depth * y as f64;
+                if !occupied(p) {
+                    empty += 1;
+                }
+            }
+        }
+        a += 10.0;
+    }
+    empty as f64 / n.max(1) as f64
 }
 
 /// The joints the paper's Table I lists.
@@ -272,14 +340,71 @@ mod tests {
                     last_pulse: 3,
                     joints: n(&[("r_hand", 2), ("r_elbow", 1)]),
                     max_mm: 300.0,
+                    tunnelled: 0,
                 },
                 LostSpan {
                     first_pulse: 6,
                     last_pulse: 7,
                     joints: n(&[("l_foot", 2)]),
                     max_mm: 180.0,
+                    tunnelled: 0,
                 },
             ]
         );
+    }
+
+    fn upright() -> JointPositions {
+        let mut t = JointPositions::default();
+        t.set(Joint::Root, DVec3::new(0.0, 0.0, 1000.0));
+        t.set(Joint::Breast, DVec3::new(0.0, 0.0, 1400.0));
+        t
+    }
+
+    #[test]
+    fn a_solid_torso_has_no_holes_and_a_tunnel_through_it_is_measured() {
+        let t = upright();
+        // A solid trunk 100 mm round: every core sample is inside.
+        let solid = |p: DVec3| p.truncate().length() <= 100.0 && (900.0..1500.0).contains(&p.z);
+        assert_eq!(torso_core_holes(&t, solid), 0.0);
+        // The same trunk with a slab 100 mm thick carved through it: the
+        // core is sampled at 27 heights (120, 130, …, 380 mm up the 400 mm
+        // spine), 10 of them (200–290) inside the slab.
+        let tunnelled = |p: DVec3| solid(p) && !(1200.0..1300.0).contains(&p.z);
+        assert!((torso_core_holes(&t, tunnelled) - 10.0 / 27.0).abs() < 1e-12);
+        // A body far from the truth's torso leaves all of it empty.
+        assert_eq!(torso_core_holes(&t, |p| p.x > 500.0), 1.0);
+        // A degenerate truth (root on the breast) reads no holes, not NaN.
+        assert_eq!(torso_core_holes(&JointPositions::default(), |_| false), 0.0);
+    }
+
+    #[test]
+    fn tunnelled_frames_are_counted_and_the_lost_ones_in_their_span() {
+        let mut m = AccuracyMeter::default();
+        let t = upright();
+        let mut far = t;
+        far.set(Joint::RHand, DVec3::new(400.0, 0.0, 1300.0));
+        // pulse, estimate, empty fraction of the torso's core
+        let frames = [
+            (1, t, 0.0),
+            (2, t, 0.2),               // tunnelled, tracked
+            (3, far, 0.3),             // tunnelled, lost
+            (4, far, TUNNEL_FRACTION), // lost, at the threshold: not tunnelled
+            (5, t, 0.0),
+            (6, far, 0.05), // tunnelled, lost: a span of its own
+        ];
+        for (pulse, est, holes) in frames {
+            m.add(pulse, &est, &t);
+            m.add_torso_holes(pulse, holes);
+        }
+        let r = m.result();
+        assert_eq!(r.lost_frames, 3);
+        assert_eq!(r.tunnelled_frames, 3);
+        assert_eq!(r.lost_tunnelled, 2);
+        let spans: Vec<_> = r
+            .lost_spans
+            .iter()
+            .map(|s| (s.first_pulse, s.last_pulse, s.tunnelled))
+            .collect();
+        assert_eq!(spans, vec![(3, 4, 1), (6, 6, 1)]);
     }
 }

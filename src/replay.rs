@@ -8,7 +8,7 @@
 //! the tracker, as in the daemon.
 
 use crate::carve::Hull;
-use crate::evaluate::{AccuracyMeter, PredictionMeter, Quantiles};
+use crate::evaluate::{AccuracyMeter, PredictionMeter, Quantiles, torso_core_holes};
 use crate::pipeline::{Step, Tracking};
 use crate::pose::Pose;
 use crate::reconstruct::{Reconstructor, background_from_session};
@@ -235,6 +235,13 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                     let after = (c.pulse - first) as f64 / rate;
                     if after >= opts.skip_s {
                         acc.add(c.pulse, &out.joints, tp);
+                        let holes = torso_core_holes(tp, |p| {
+                            hull.grid
+                                .as_ref()
+                                .and_then(|g| g.voxel_of(p))
+                                .is_some_and(|v| hull.is_occupied(v))
+                        });
+                        acc.add_torso_holes(c.pulse, holes);
                     }
                 }
                 if let Some(w) = poses_out.as_mut() {
