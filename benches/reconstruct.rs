@@ -71,6 +71,20 @@ fn bench(c: &mut Criterion) {
             }
         })
     });
+    // The same without the hysteresis (`silhouette.hysteresis = 0`).
+    let hyst = SilhouetteConfig {
+        hysteresis: 0.0,
+        ..SilhouetteConfig::default()
+    };
+    let mut hyst_sils = sils.clone();
+    c.bench_function("silhouettes_paper16_no_hysteresis", |b| {
+        b.iter(|| {
+            for (i, f) in frames.iter().enumerate() {
+                seg.segment(&model.cams[i], f, &hyst, i, &mut hyst_sils[i])
+                    .unwrap();
+            }
+        })
+    });
     let refs: Vec<Option<&Silhouette>> = sils.iter().map(Some).collect();
     let base = Config::embedded().volume;
     let mut g = c.benchmark_group("carve_paper16");

@@ -6,10 +6,12 @@
 //! its bounding box and an integral image over that box, which answers "how
 //! many foreground pixels in this rectangle" in O(1) for the carver.
 //!
-//! Segmentation is one vectorised threshold pass, then connected components
-//! on run-length encoded rows (8-connected foreground, 4-connected
-//! background) to drop small blobs and fill small holes. All buffers are
-//! owned and reused: nothing is allocated per frame once warmed up.
+//! Segmentation is one vectorised threshold pass, a hysteresis grow (pixels
+//! over `silhouette.hysteresis` × the threshold join the foreground they
+//! touch), then connected components on run-length encoded rows
+//! (8-connected foreground, 4-connected background) to drop small blobs and
+//! fill small holes. All buffers are owned and reused: nothing is allocated
+//! per frame once warmed up.
 
 use voxcap_core::config::SilhouetteConfig;
 
@@ -371,6 +373,8 @@ pub struct Segmenter {
     bg_runs: Vec<Run>,
     bg_row_start: Vec<usize>,
     exterior: Vec<bool>,
+    /// The weak pixels a hysteresis grow still has to spread from.
+    queue: Vec<u32>,
 }
 
 fn find(parent: &mut [u32], mut x: u32) -> u32 {
@@ -484,6 +488,22 @@ impl Segmenter {
                 let shadow = f < c && f16 * 20 >= c16 * 9 && f16 * 20 <= c16 * 18;
                 *m = (fg && !shadow) as u8;
             }
+        } else if cfg.hysteresis > 0.0 {
+            // 1 where over the threshold, 2 where over its weak fraction.
+            let weak = (cfg.hysteresis.min(1.0) * 256.0).round() as u16;
+            for (((m, &f), &c), &t) in out
+                .mask
+                .iter_mut()
+                .zip(frame)
+                .zip(&bg.centre)
+                .zip(&bg.threshold)
+            {
+                let d = f.abs_diff(c);
+                // Both sides at most 255 × 256: within u16.
+                let over_weak = d as u16 * 256 > t as u16 * weak;
+                *m = if d > t { 1 } else { 2 * over_weak as u8 };
+            }
+            grow_weak(&mut out.mask, w, h, &mut self.queue);
         } else {
             for (((m, &f), &c), &t) in out
                 .mask
@@ -631,6 +651,52 @@ impl BackgroundModel {
     }
 }
 
+/// Hysteresis on a `w` × `h` mask of 0 (background), 1 (foreground) and 2
+/// (weak: over a fraction of the threshold only): every weak pixel joined
+/// to a foreground pixel through weak pixels (8-connected) becomes
+/// foreground, the others background. `queue` is scratch, kept between
+/// calls so that a warmed-up segmenter allocates nothing.
+fn grow_weak(mask: &mut [u8], w: usize, h: usize, queue: &mut Vec<u32>) {
+    queue.clear();
+    let neighbours = |i: usize| {
+        let (x, y) = (i % w, i / w);
+        (y.saturating_sub(1)..(y + 2).min(h))
+            .flat_map(move |v| (x.saturating_sub(1)..(x + 2).min(w)).map(move |u| v * w + u))
+    };
+    // Seeds: the weak pixels touching foreground (weak pixels are few: a
+    // noisy background pixel passes a fraction near 1 of its threshold
+    // rarely), found eight bytes at a time over the background's zeros.
+    let mut i = 0;
+    while i < mask.len() {
+        if i + 8 <= mask.len()
+            && u64::from_ne_bytes(mask[i..i + 8].try_into().expect("8 bytes")) & WEAK_BITS == 0
+        {
+            i += 8;
+            continue;
+        }
+        if mask[i] == 2 && neighbours(i).any(|j| mask[j] == 1) {
+            // Marked 3 (grown) when pushed, so each is pushed once.
+            mask[i] = 3;
+            queue.push(i as u32);
+            while let Some(k) = queue.pop() {
+                for j in neighbours(k as usize) {
+                    if mask[j] == 2 {
+                        mask[j] = 3;
+                        queue.push(j as u32);
+                    }
+                }
+            }
+        }
+        i += 1;
+    }
+    for m in mask.iter_mut() {
+        *m &= 1;
+    }
+}
+
+/// Bit 1 of each of eight bytes: set in a weak (2) or grown (3) pixel.
+const WEAK_BITS: u64 = 0x0202_0202_0202_0202;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -673,6 +739,97 @@ mod tests {
         assert_eq!(s.mask[8 * w + 8], 0, "16-pixel hole kept");
         assert_eq!(s.area, 100 - 16);
         assert_eq!(s.bbox, Some([2, 11, 2, 11]));
+    }
+
+    #[test]
+    fn weak_pixels_joined_to_foreground_grow_it_and_the_others_do_not() {
+        let (w, h) = (12usize, 8usize);
+        let mut m = vec![0u8; w * h];
+        // Foreground at (1..3, 1..3); a chain of weak pixels from its corner
+        // diagonally to (6, 6); a weak pair at (10, 1..3) touching nothing.
+        for v in 1..3 {
+            for u in 1..3 {
+                m[v * w + u] = 1;
+            }
+        }
+        for k in 3..7 {
+            m[k * w + k] = 2;
+        }
+        m[w + 10] = 2;
+        m[2 * w + 10] = 2;
+        let mut queue = Vec::new();
+        grow_weak(&mut m, w, h, &mut queue);
+        for k in 3..7 {
+            assert_eq!(m[k * w + k], 1, "the chain grows to ({k}, {k})");
+        }
+        assert_eq!(m[w + 10], 0, "a weak pair alone stays background");
+        assert_eq!(m[2 * w + 10], 0);
+        assert_eq!(m.iter().filter(|x| **x == 1).count(), 4 + 4);
+        assert!(m.iter().all(|x| *x <= 1));
+    }
+
+    #[test]
+    fn a_low_contrast_part_of_the_body_stays_whole_with_hysteresis() {
+        // Background 60, threshold 12. A body at +40 with a shaded patch at
+        // +10 reaching its edge (an open notch, which hole filling cannot
+        // close), and a lone +10 speck of noise away from it.
+        let (w, h) = (40usize, 30usize);
+        let bg = CamBackground {
+            width: w,
+            height: h,
+            centre: vec![60; w * h],
+            threshold: vec![12; w * h],
+        };
+        let mut frame = vec![60u8; w * h];
+        for v in 5..25 {
+            for u in 10..20 {
+                frame[v * w + u] = 100;
+            }
+        }
+        for v in 5..12 {
+            for u in 14..20 {
+                frame[v * w + u] = 70;
+            }
+        }
+        for v in 20..23 {
+            for u in 30..33 {
+                frame[v * w + u] = 70;
+            }
+        }
+        let at = |s: &Silhouette, u: usize, v: usize| s.mask[v * w + u];
+        let mut seg = Segmenter::new();
+        let mut s = Silhouette::new(w, h);
+        let plain = SilhouetteConfig {
+            min_blob_px: 5,
+            hysteresis: 0.0,
+            ..Default::default()
+        };
+        seg.segment(&bg, &frame, &plain, 0, &mut s).unwrap();
+        assert_eq!(
+            at(&s, 16, 8),
+            0,
+            "without hysteresis the notch is background"
+        );
+        assert_eq!(s.area, 200 - 42);
+        let hyst = SilhouetteConfig {
+            hysteresis: 0.75,
+            ..plain
+        };
+        seg.segment(&bg, &frame, &hyst, 0, &mut s).unwrap();
+        assert_eq!(
+            at(&s, 16, 8),
+            1,
+            "the notch (+10 > 0.75 × 12) joins the body"
+        );
+        assert_eq!(at(&s, 31, 21), 0, "the speck joins nothing");
+        assert_eq!(s.area, 200);
+        // At 0.9 of the threshold (10.8) the notch's +10 is not weak.
+        let strict = SilhouetteConfig {
+            hysteresis: 0.9,
+            ..plain
+        };
+        seg.segment(&bg, &frame, &strict, 0, &mut s).unwrap();
+        assert_eq!(s.area, 200 - 42);
     }
 
     #[test]

@@ -241,3 +241,51 @@ fn too_few_cameras_are_not_carved() {
     let e = rec.process(&with(7)).unwrap_err();
     assert!(e.to_string().contains("carve.min_cameras"), "{e}");
 }
+
+/// The CMU crouch through paper16: the shaded underside of the head
+/// against the dark floor falls under the threshold in a camera looking
+/// down on it (camera 9 at pulse 140), and the hole carves a tunnel through
+/// the torso. The hysteresis keeps it (see `silhouette.hysteresis`): the
+/// masks come nearer the true ones and more of the body's surface stays
+/// inside the hull.
+#[test]
+fn hysteresis_keeps_the_low_contrast_head_in_the_silhouettes() {
+    let motion = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/motions/131_01.bvh");
+    let outcome = |hysteresis: f32| {
+        run(
+            "paper16.toml",
+            motion,
+            170,
+            RenderSettings::default(),
+            SilhouetteConfig {
+                hysteresis,
+                ..Default::default()
+            },
+            CarveRule::Footprint { margin_px: 0.5 },
+        )
+    };
+    let (plain, kept) = (outcome(0.0), outcome(0.8));
+    eprintln!(
+        "CMU 131_01 through paper16, 170 framesets: silhouette IoU mean {:.5} → {:.5}, \
+         min {:.5} → {:.5}; body surface in the hull {:.5} → {:.5}; {:.0} → {:.0} surface voxels",
+        plain.mean_iou,
+        kept.mean_iou,
+        plain.min_iou,
+        kept.min_iou,
+        plain.inside,
+        kept.inside,
+        plain.surface_voxels,
+        kept.surface_voxels
+    );
+    assert!(kept.mean_iou > plain.mean_iou, "IoU fell");
+    assert!(kept.min_iou > plain.min_iou, "the worst mask got worse");
+    assert!(
+        kept.inside > plain.inside,
+        "less of the body is inside the hull"
+    );
+    assert!(
+        kept.inside >= 0.997,
+        "{:.5} of the body inside",
+        kept.inside
+    );
+}

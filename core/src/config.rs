@@ -404,6 +404,15 @@ pub struct SilhouetteConfig {
     /// Suppress cast shadows (pixels darker than the background by a uniform factor).
     #[serde(default)]
     pub shadow_suppression: bool,
+    /// Hysteresis, a fraction of the threshold from 0 (off) to 1: a pixel
+    /// differing from the background by more than this fraction of its
+    /// threshold is foreground too where it joins foreground (8-connected,
+    /// through such pixels). It keeps a body's low-contrast parts whole
+    /// (the shaded underside of a head against a dark floor), whose holes
+    /// would carve tunnels through the hull. Not applied with
+    /// `shadow_suppression`.
+    #[serde(default = "default_hysteresis")]
+    pub hysteresis: f32,
 }
 
 fn default_bg_frames() -> usize {
@@ -421,6 +430,9 @@ fn default_min_blob() -> u32 {
 fn default_max_hole() -> u32 {
     30
 }
+fn default_hysteresis() -> f32 {
+    0.8
+}
 
 impl Default for SilhouetteConfig {
     fn default() -> Self {
@@ -431,6 +443,7 @@ impl Default for SilhouetteConfig {
             min_blob_px: default_min_blob(),
             max_hole_px: default_max_hole(),
             shadow_suppression: false,
+            hysteresis: default_hysteresis(),
         }
     }
 }
@@ -980,6 +993,13 @@ impl Config {
                 format!("= {}: must be positive", sil.k_sigma),
             ));
         }
+        if !(0.0..=1.0).contains(&sil.hysteresis) {
+            return Err(ConfigError::new(
+                path,
+                "silhouette.hysteresis",
+                format!("= {}: expected 0 (off) to 1", sil.hysteresis),
+            ));
+        }
         let c = &raw.carve;
         if !c.top_cell_voxels.is_power_of_two() || c.top_cell_voxels > 256 {
             return Err(ConfigError::new(
@@ -1244,6 +1264,17 @@ mod tests {
         let c = load("[track]\nrelease_after_empty_s = 0\n").unwrap();
         assert_eq!(c.raw.track.release_after_empty_s, 0.0);
         assert_eq!(load("").unwrap().raw.track.release_after_empty_s, 1.0);
+    }
+
+    #[test]
+    fn the_hysteresis_is_a_fraction_of_the_threshold() {
+        for bad in ["-0.1", "1.5", "nan"] {
+            let e = load(&format!("[silhouette]\nhysteresis = {bad}\n")).unwrap_err();
+            assert_eq!(e.key, "silhouette.hysteresis");
+            assert!(e.message.contains("expected 0 (off) to 1"), "{e}");
+        }
+        let c = load("[silhouette]\nhysteresis = 0.75\n").unwrap();
+        assert_eq!(c.raw.silhouette.hysteresis, 0.75);
     }
 
     #[test]
