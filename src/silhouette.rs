@@ -700,6 +700,14 @@ const WEAK_BITS: u64 = 0x0202_0202_0202_0202;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::ops::Range;
+
+    /// Sets the pixels of columns `us` and rows `vs` of a `w`-wide image to `value`.
+    fn fill(img: &mut [u8], w: usize, us: Range<usize>, vs: Range<usize>, value: u8) {
+        for v in vs {
+            img[v * w + us.start..v * w + us.end].fill(value);
+        }
+    }
 
     fn cfg() -> SilhouetteConfig {
         SilhouetteConfig {
@@ -714,23 +722,11 @@ mod tests {
         let (w, h) = (30usize, 20usize);
         let mut m = vec![0u8; w * h];
         // A 10x10 square with a 2x2 hole and a 4x4 hole.
-        for v in 2..12 {
-            for u in 2..12 {
-                m[v * w + u] = 1;
-            }
-        }
-        for (v, u) in [(4, 4), (4, 5), (5, 4), (5, 5)] {
-            m[v * w + u] = 0;
-        }
-        for v in 7..11 {
-            for u in 7..11 {
-                m[v * w + u] = 0;
-            }
-        }
+        fill(&mut m, w, 2..12, 2..12, 1);
+        fill(&mut m, w, 4..6, 4..6, 0);
+        fill(&mut m, w, 7..11, 7..11, 0);
         // A speck of 3 pixels.
-        for u in 20..23 {
-            m[15 * w + u] = 1;
-        }
+        fill(&mut m, w, 20..23, 15..16, 1);
         let mut s = Silhouette::from_mask(w, h, &m);
         Segmenter::new().clean(&mut s, cfg().min_blob_px, cfg().max_hole_px);
         s.finish();
@@ -747,11 +743,7 @@ mod tests {
         let mut m = vec![0u8; w * h];
         // Foreground at (1..3, 1..3); a chain of weak pixels from its corner
         // diagonally to (6, 6); a weak pair at (10, 1..3) touching nothing.
-        for v in 1..3 {
-            for u in 1..3 {
-                m[v * w + u] = 1;
-            }
-        }
+        fill(&mut m, w, 1..3, 1..3, 1);
         for k in 3..7 {
             m[k * w + k] = 2;
         }
@@ -781,21 +773,9 @@ mod tests {
             threshold: vec![12; w * h],
         };
         let mut frame = vec![60u8; w * h];
-        for v in 5..25 {
-            for u in 10..20 {
-                frame[v * w + u] = 100;
-            }
-        }
-        for v in 5..12 {
-            for u in 14..20 {
-                frame[v * w + u] = 70;
-            }
-        }
-        for v in 20..23 {
-            for u in 30..33 {
-                frame[v * w + u] = 70;
-            }
-        }
+        fill(&mut frame, w, 10..20, 5..25, 100);
+        fill(&mut frame, w, 14..20, 5..12, 70);
+        fill(&mut frame, w, 30..33, 20..23, 70);
         let at = |s: &Silhouette, u: usize, v: usize| s.mask[v * w + u];
         let mut seg = Segmenter::new();
         let mut s = Silhouette::new(w, h);
@@ -897,11 +877,7 @@ mod tests {
                 .all(|(a, b)| a.abs_diff(*b) <= 3)
         );
         let mut frame = frames[0].clone();
-        for v in 10..20 {
-            for u in 10..25 {
-                frame[v * w + u] = 200;
-            }
-        }
+        fill(&mut frame, w, 10..25, 10..20, 200);
         let mut s = Silhouette::new(w, h);
         Segmenter::new()
             .segment(&bg, &frame, &c, 0, &mut s)
