@@ -235,12 +235,7 @@ pub fn replay(dir: &Path, cfg: &Config, opts: &ReplayOptions) -> anyhow::Result<
                     let after = (c.pulse - first) as f64 / rate;
                     if after >= opts.skip_s {
                         acc.add(c.pulse, &out.joints, tp);
-                        let holes = torso_core_holes(tp, |p| {
-                            hull.grid
-                                .as_ref()
-                                .and_then(|g| g.voxel_of(p))
-                                .is_some_and(|v| hull.is_occupied(v))
-                        });
+                        let holes = torso_core_holes(tp, |p| hull.occupied_at(p));
                         acc.add_torso_holes(c.pulse, holes);
                     }
                 }

@@ -1075,6 +1075,15 @@ impl Hull {
         (w >> (x % 64)) & 1 == 1
     }
 
+    /// Whether the point `p` (mm, world) lies in one of the hull's occupied
+    /// voxels (false for a hull without a grid or a point outside it).
+    pub fn occupied_at(&self, p: glam::DVec3) -> bool {
+        self.grid
+            .as_ref()
+            .and_then(|g| g.voxel_of(p))
+            .is_some_and(|v| self.is_occupied(v))
+    }
+
     /// Whether voxel (i, j, k) is a surface voxel.
     pub fn is_surface(&self, v: [usize; 3]) -> bool {
         let o = self.origin;

@@ -794,22 +794,17 @@ impl AxisWeights {
 /// hull's occupied voxels (sampled about every 25 mm), times `weight`: the
 /// penalty of [`TrackParams::axis_outside_weight`].
 pub fn axis_outside(hull: &Hull, weight: f64, a: DVec3, d: DVec3, len: f64) -> f64 {
-    let Some(grid) = hull.grid.as_ref().filter(|_| weight > 0.0) else {
+    if hull.grid.as_ref().filter(|_| weight > 0.0).is_none() {
         return 0.0;
-    };
+    }
     let n = ((len / 25.0).ceil() as usize).clamp(3, 16);
     let out = (0..n)
         .filter(|k| {
             let p = a + d * (len * (*k as f64 + 0.5) / n as f64);
-            !occupied_at(hull, grid, p)
+            !hull.occupied_at(p)
         })
         .count();
     weight * out as f64 / n as f64
-}
-
-/// Whether the point `p` (mm, world) lies in one of the hull's occupied voxels.
-fn occupied_at(hull: &Hull, grid: &crate::carve::Grid, p: DVec3) -> bool {
-    grid.voxel_of(p).is_some_and(|v| hull.is_occupied(v))
 }
 
 /// The fraction of the ball at `c` of radius `r` outside the hull's occupied
@@ -817,9 +812,9 @@ fn occupied_at(hull: &Hull, grid: &crate::carve::Grid, p: DVec3) -> bool {
 /// radius out (the six axes and the eight diagonals), so a ball inside a
 /// solid part reads 0 even where the carving left a few tunnels through it.
 pub fn ball_outside(hull: &Hull, weight: f64, c: DVec3, r: f64) -> f64 {
-    let Some(grid) = hull.grid.as_ref().filter(|_| weight > 0.0) else {
+    if hull.grid.as_ref().filter(|_| weight > 0.0).is_none() {
         return 0.0;
-    };
+    }
     let diagonal = 0.5 * r / 3f64.sqrt();
     let corners = (0..8).map(|i: u32| {
         let sign = |bit: u32| if i & bit == 0 { diagonal } else { -diagonal };
@@ -828,7 +823,7 @@ pub fn ball_outside(hull: &Hull, weight: f64, c: DVec3, r: f64) -> f64 {
     let out = std::iter::once(DVec3::ZERO)
         .chain(AXES.iter().map(|d| *d * 0.5 * r))
         .chain(corners)
-        .filter(|off| !occupied_at(hull, grid, c + *off))
+        .filter(|off| !hull.occupied_at(c + *off))
         .count();
     weight * out as f64 / 15.0
 }
