@@ -560,6 +560,60 @@ fn a_shoulder_turned_off_its_arm_is_turned_back() {
     );
 }
 
+/// A leg's chain is re-acquired from the voxels its own searches claimed:
+/// the re-acquisition weighs down only the other limbs' claims. With the
+/// shank as fitted 10° or 90° off the truth (the thigh true), the true
+/// thigh and shank are found again. (When the chain's own claims were
+/// weighed down too, the true chain scored 4 259–4 610 against a usual
+/// 8 007–8 187 with the shank 10° off, under the 55 % a re-acquisition
+/// asks for, and two of these six legs stayed lost; in CMU 131_01 seed 1
+/// the right shank stayed lost at pulse 242, 554 mm off.)
+#[test]
+fn a_legs_chain_is_reacquired_from_its_own_claimed_voxels() {
+    use glam::{DQuat, DVec3};
+    use voxcap::body::State;
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let (_, mut walk, mut tracker) = CarvedWalk::tracked(dir.path(), 120);
+    let first = walk.first();
+    // The limbs' recent evidence, which a re-acquisition is measured by.
+    for i in first + 1..first + 60 {
+        tracker.track(walk.carve(i));
+    }
+    let off = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+    let mut worst: f64 = 0.0;
+    for i in [first + 60, first + 80, first + 100] {
+        let truth = walk.truth(i);
+        let hull = walk.carve(i);
+        let exact = State::from_positions(&truth);
+        let across = (truth.get(Joint::LHip) - truth.get(Joint::RHip)).normalize();
+        for (right, hip, knee, ankle) in [
+            (true, Joint::RHip, Joint::RKnee, Joint::RAnkle),
+            (false, Joint::LHip, Joint::LKnee, Joint::LAnkle),
+        ] {
+            for deg in [10f64, 90.0] {
+                // The shank swung forward about the hips' axis.
+                let mut bad = exact;
+                let q = DQuat::from_axis_angle(across, -deg.to_radians());
+                bad.set_dir(ankle, q * exact.dir(ankle));
+                let (u, w) = tracker.reacquire_leg(hull, &bad, right).unwrap_or_else(|| {
+                    panic!("frameset {i}: the {hip:?} leg's shank {deg}° off stays lost")
+                });
+                let (thigh, shank) = (off(u, exact.dir(knee)), off(w, exact.dir(ankle)));
+                eprintln!(
+                    "frameset {i}, {hip:?}, shank {deg}° off: thigh {thigh:.1}°, shank {shank:.1}° off the truth"
+                );
+                worst = worst.max(thigh).max(shank);
+            }
+        }
+    }
+    // Measured: at most 2.1°.
+    assert!(
+        worst <= 10.0,
+        "a re-acquired bone ends {worst:.1}° off the truth"
+    );
+}
+
 /// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512,
 /// 8 with AVX2) keeps the points, weights and indices the closure form
 /// keeps, in the same order, on a real carved hull: capsules of every tilt,

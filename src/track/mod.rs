@@ -370,6 +370,10 @@ pub struct Tracker {
     root_focus: Vec<LocalPoints>,
     /// Per hull surface voxel: explained by a limb already fitted this pass.
     claims: Vec<u8>,
+    /// `claims` as it was before the chain being fitted (a leg's thigh and
+    /// shank, an arm's upper arm and forearm) claimed anything: a chain's
+    /// re-acquisition weighs only the other limbs' voxels down, not its own.
+    claims_before_chain: Vec<u8>,
     /// Recent search scores per cylinder (oldest first).
     limb_history: [VecDeque<f64>; 12],
     /// Limb searches that fell back to an all-round search.
@@ -481,6 +485,7 @@ impl Tracker {
             recoveries: 0,
             chain_recoveries: 0,
             claims: Vec::new(),
+            claims_before_chain: Vec::new(),
             root_probes: Vec::new(),
             root_focus: Vec::new(),
             girdle_cos: [0.0; 2],
@@ -1464,17 +1469,8 @@ impl Tracker {
             ),
         ] {
             let hp = pos.get(hip);
-            // A thigh flexes at most 125° from hanging along the spine, and
-            // extends backwards at most 35°.
-            let hip_limit = move |th: DVec3| {
-                let back = (-th.dot(pelvis_fwd)).atan2(-th.dot(spine));
-                let ext = if back > 35f64.to_radians() {
-                    3.0 * (back - 35f64.to_radians())
-                } else {
-                    0.0
-                };
-                ext + flex_limit(-spine, th, 125.0, lw)
-            };
+            let hip_limit = hip_limit(spine, pelvis_fwd, lw);
+            self.snapshot_claims();
             let (d, f) = self.search_limb(
                 hull,
                 hp,
@@ -1489,12 +1485,7 @@ impl Tracker {
             fitness[ct.index()] = f;
             let kp = hp + d * l(knee);
             let thigh = d;
-            // A knee bends backwards only, and at most 155° (penalties relative to the fit).
-            let knee_pair = move |th: DVec3, sh: DVec3| {
-                let fwd = (sh - th).dot(pelvis_fwd);
-                let forward = if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 };
-                forward + flex_limit(th, sh, 155.0, lw)
-            };
+            let knee_pair = knee_limit(pelvis_fwd, lw);
             let knee_limit = move |sh: DVec3| knee_pair(thigh, sh);
             let (d, f) = self.search_limb(
                 hull,
@@ -1538,6 +1529,7 @@ impl Tracker {
                 self.chain_recoveries += 1;
                 s.set_dir(knee, u);
                 s.set_dir(ankle, w);
+                self.claim_chain(hull, hp, [(u, l(knee), ct), (w, l(ankle), cs)], torso_excl);
             }
             let kp = hp + s.dir(knee) * l(knee);
             let d = s.dir(ankle);
@@ -1721,6 +1713,7 @@ impl Tracker {
         pos = s.positions(&lengths);
         for (sh, el, ha, cu, cf) in ARMS {
             let sp = pos.get(sh);
+            self.snapshot_claims();
             let (d, f) = self.search_limb(
                 hull,
                 sp,
@@ -1783,6 +1776,8 @@ impl Tracker {
                     s.set_dir(sh, shoulder_dirs[k]);
                     s.set_dir(el, u);
                     s.set_dir(ha, w);
+                    let chain = [(u, l(el), cu), (w, l(ha), cf)];
+                    self.claim_chain(hull, starts[k], chain, torso_excl);
                 }
             }
             if let Some((d, u, f, nu, nf)) =
@@ -2411,7 +2406,7 @@ impl Tracker {
         if pool.len() < workers {
             pool.resize_with(workers, Scratch::default);
         }
-        let (widen, claims) = (self.widen, &self.claims);
+        let (widen, claims) = (self.widen, &self.claims_before_chain);
         let claimed_weight = params.claimed_weight as f32;
         // Per start: the score of `current` (first start only), then the
         // best chain and its score.
@@ -2473,6 +2468,74 @@ impl Tracker {
             + self.median(&self.limb_history[c2.index()]);
         (new > 1.3 * now.max(0.0) && new >= self.params.recover_fraction * typical)
             .then_some((k, u, f))
+    }
+
+    /// One leg of `s` (the right when `right`) re-acquired as after its
+    /// collapse in a fit pass whose searches left it where `s` has it: the
+    /// pass's claims hold that thigh's and shank's voxels only, as after
+    /// the leg's own searches in a pass that fits the legs first. The new
+    /// thigh and shank directions, or `None` when no chain explains clearly
+    /// more than the leg as it is.
+    pub fn reacquire_leg(&mut self, hull: &Hull, s: &State, right: bool) -> Option<(DVec3, DVec3)> {
+        let lengths = self.profile.lengths;
+        let pos = s.positions(&lengths);
+        let spine = s.dir(Joint::Breast);
+        let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip))
+            .cross(spine)
+            .normalize_or(DVec3::X);
+        let (hip, knee, ankle, ct, cs) = if right {
+            let (c1, c2) = (Cylinder::RThigh, Cylinder::RShank);
+            (Joint::RHip, Joint::RKnee, Joint::RAnkle, c1, c2)
+        } else {
+            let (c1, c2) = (Cylinder::LThigh, Cylinder::LShank);
+            (Joint::LHip, Joint::LKnee, Joint::LAnkle, c1, c2)
+        };
+        let torso_excl = self.torso_section(pos.get(Joint::Root), spine, s.dir(Joint::LHip));
+        self.claims.clear();
+        self.claims.resize(hull.surface_count(), 0);
+        self.snapshot_claims();
+        let (hp, l1, l2) = (pos.get(hip), lengths.get(knee), lengths.get(ankle));
+        let (u, w) = (s.dir(knee), s.dir(ankle));
+        for (a, d, len, c) in [(hp, u, l1, ct), (pos.get(knee), w, l2, cs)] {
+            let r = self.radius(c);
+            self.claim(hull, a, d, len, r, c, torso_excl, false);
+        }
+        let lw = self.params.joint_limit_weight;
+        self.recover_chain(
+            hull,
+            &[hp],
+            (u, w),
+            [(l1, ct), (l2, cs)],
+            torso_excl,
+            &hip_limit(spine, pelvis_fwd, lw),
+            &knee_limit(pelvis_fwd, lw),
+        )
+        .map(|(_, u, w)| (u, w))
+    }
+
+    /// Keeps `claims` as it is before a chain's first search.
+    fn snapshot_claims(&mut self) {
+        self.claims_before_chain.clear();
+        self.claims_before_chain.extend_from_slice(&self.claims);
+    }
+
+    /// Replaces a re-acquired chain's claims: back to `claims` before the
+    /// chain, then the new bones' voxels (`(direction, length, cylinder)`,
+    /// each starting where the one before ends) claimed.
+    fn claim_chain(
+        &mut self,
+        hull: &Hull,
+        start: DVec3,
+        bones: [(DVec3, f64, Cylinder); 2],
+        exclude: Option<Section>,
+    ) {
+        self.claims.copy_from_slice(&self.claims_before_chain);
+        let mut a = start;
+        for (d, len, cyl) in bones {
+            let r = self.radius(cyl);
+            self.claim(hull, a, d, len, r, cyl, exclude, false);
+            a += d * len;
+        }
     }
 
     fn push_limb(&mut self, cyl: Cylinder, score: f64) {
@@ -2584,6 +2647,30 @@ fn neck_towards(bp: DVec3, neck: DVec3, head: DVec3, neck_len: f64, head_len: f6
 
 /// Of a girdle's measured turn `phi`, half of it and none, the one `score`
 /// rates highest; ties keep the larger turn (the measurement's).
+/// A thigh flexes at most 125° from hanging along the spine, and extends
+/// backwards at most 35° (`pelvis_fwd`: the pelvis's forward direction).
+fn hip_limit(spine: DVec3, pelvis_fwd: DVec3, lw: f64) -> impl Fn(DVec3) -> f64 + Copy {
+    move |th: DVec3| {
+        let back = (-th.dot(pelvis_fwd)).atan2(-th.dot(spine));
+        let ext = if back > 35f64.to_radians() {
+            3.0 * (back - 35f64.to_radians())
+        } else {
+            0.0
+        };
+        ext + flex_limit(-spine, th, 125.0, lw)
+    }
+}
+
+/// A knee bends backwards only, and at most 155°, for a thigh and shank
+/// direction (penalties relative to the fit).
+fn knee_limit(pelvis_fwd: DVec3, lw: f64) -> impl Fn(DVec3, DVec3) -> f64 + Copy {
+    move |th: DVec3, sh: DVec3| {
+        let fwd = (sh - th).dot(pelvis_fwd);
+        let forward = if fwd > 0.15 { 4.0 * (fwd - 0.15) } else { 0.0 };
+        forward + flex_limit(th, sh, 155.0, lw)
+    }
+}
+
 fn checked_turn(phi: f64, mut score: impl FnMut(f64) -> f64) -> f64 {
     let mut best = (f64::MIN, phi);
     for c in [phi, 0.5 * phi, 0.0] {
