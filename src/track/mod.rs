@@ -2279,7 +2279,7 @@ impl Tracker {
             let mut best = (f64::MIN, d);
             let mut bounds = std::mem::take(&mut self.sc.sub_bounds);
             self.sc.probe_sub.bound_chunks(&mut bounds);
-            for cand in fibonacci_sphere(self.params.recover_directions) {
+            for cand in all_round(cyl, self.params.recover_directions) {
                 let (sc, _) = score_on_pruned(
                     &self.sc.probe_sub,
                     &bounds,
@@ -2714,6 +2714,14 @@ fn feet_forward(s: &State) -> [f64; 2] {
 }
 
 /// `n` directions spread evenly over the sphere (a Fibonacci lattice).
+/// The directions a collapsed limb's all-round search tries: `n` spread
+/// over the sphere, the torso's only those above the horizontal (a root
+/// drifted too high fits a crouching body below it with the spine upside
+/// down: CMU 131_01 through lab8, seed 1, pulse 159, the knees 1 066 mm up).
+fn all_round(cyl: Cylinder, n: usize) -> impl Iterator<Item = DVec3> {
+    fibonacci_sphere(n).filter(move |d| cyl != Cylinder::Torso || d.z >= 0.0)
+}
+
 fn fibonacci_sphere(n: usize) -> impl Iterator<Item = DVec3> {
     let golden = PI * (3.0 - 5f64.sqrt());
     (0..n).map(move |i| {
@@ -2851,10 +2859,11 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 #[cfg(test)]
 mod tests {
     use super::{
-        checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, median_in, neck_towards,
-        search_1d, segment_distance,
+        all_round, checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, median_in,
+        neck_towards, search_1d, segment_distance,
     };
-    use crate::body::State;
+    use crate::body::{Cylinder, State};
+    use glam::DVec3;
     use voxcap_core::skeleton::Joint;
 
     /// A body facing +x (left hip towards +y, spine up) whose feet point
@@ -3020,7 +3029,21 @@ mod tests {
         }
         assert!(scored < rescoring, "{scored} points vs {rescoring}");
     }
-    use glam::DVec3;
+
+    #[test]
+    fn the_torsos_all_round_search_keeps_above_the_horizontal() {
+        let n = 64;
+        let torso: Vec<DVec3> = all_round(Cylinder::Torso, n).collect();
+        assert!(torso.iter().all(|d| d.z >= 0.0));
+        // About the upper half of the sphere's directions.
+        assert!((30..=34).contains(&torso.len()), "{}", torso.len());
+        assert!(torso.iter().any(|d| d.z > 0.95));
+        for c in [Cylinder::LThigh, Cylinder::RForearm, Cylinder::Neck] {
+            let all: Vec<DVec3> = all_round(c, n).collect();
+            assert_eq!(all.len(), n);
+            assert!(all.iter().any(|d| d.z < -0.95), "{c:?}");
+        }
+    }
 
     #[test]
     fn the_selected_median_is_the_sorted_middle() {
