@@ -161,6 +161,14 @@ pub struct TrackParams {
     /// legs' axes stay 95 mm or more apart in the CMU sessions. 0 turns
     /// this off.
     pub leg_overlap_fraction: f64,
+    /// The left thigh (fitted first, before the right leg claims its
+    /// voxels) loses this fraction of its fit where its axis comes within
+    /// `leg_overlap_fraction` of the thinner thigh radius of the right
+    /// thigh as predicted (from the hips as fitted): a collapsed left
+    /// thigh's all-round search otherwise takes a raised right thigh's
+    /// voxels (CMU 131_03 seed 2, pulse 175, for six framesets). 0 turns
+    /// this off.
+    pub left_on_right_weight: f64,
     /// A limb's axis lies inside the visual hull (the hull holds the body):
     /// a candidate loses this fraction of its fit per unit of the fraction
     /// of its axis that falls outside the hull's occupied voxels.
@@ -314,6 +322,7 @@ impl Default for TrackParams {
             shoulder_shift_deg: vec![12.0, 24.0],
             shifted_start_margin: 1.3,
             leg_overlap_fraction: 0.5,
+            left_on_right_weight: 0.3,
             max_elbow_flex_deg: 135.0,
             joint_limit_weight: 40.0,
             axis_outside_weight: 1.0,
@@ -1469,7 +1478,19 @@ impl Tracker {
             ),
         ] {
             let hp = pos.get(hip);
-            let hip_limit = hip_limit(spine, pelvis_fwd, lw);
+            let limit = hip_limit(spine, pelvis_fwd, lw);
+            // The left thigh stays off the right one as predicted.
+            let w_on_right = self.params.left_on_right_weight;
+            let right_thigh = (ct == Cylinder::LThigh && w_on_right > 0.0)
+                .then(|| (pos.get(Joint::RHip), pos.get(Joint::RKnee)));
+            let thigh_r = self.radius(Cylinder::RThigh).min(self.radius(ct));
+            let (near, thigh_len) = (self.params.leg_overlap_fraction * thigh_r, l(knee));
+            let hip_limit = move |th: DVec3| {
+                limit(th)
+                    + right_thigh.map_or(0.0, |o| {
+                        on_other_thigh((hp, th * thigh_len), o, near, w_on_right)
+                    })
+            };
             self.snapshot_claims();
             let (d, f) = self.search_limb(
                 hull,
@@ -2671,6 +2692,22 @@ fn knee_limit(pelvis_fwd: DVec3, lw: f64) -> impl Fn(DVec3, DVec3) -> f64 + Copy
     }
 }
 
+/// `weight` when the thigh from `hip` along `thigh` (the vector to its
+/// knee) comes within `near` of the other thigh's axis (`other`: its hip
+/// and knee), else 0.
+fn on_other_thigh(
+    (hip, thigh): (DVec3, DVec3),
+    other: (DVec3, DVec3),
+    near: f64,
+    weight: f64,
+) -> f64 {
+    if segment_distance((hip, hip + thigh), other) < near {
+        weight
+    } else {
+        0.0
+    }
+}
+
 fn checked_turn(phi: f64, mut score: impl FnMut(f64) -> f64) -> f64 {
     let mut best = (f64::MIN, phi);
     for c in [phi, 0.5 * phi, 0.0] {
@@ -2860,7 +2897,7 @@ fn climb_2d(f: impl Fn(f64, f64) -> f64, step0: f64, min_step: f64) -> (f64, f64
 mod tests {
     use super::{
         all_round, checked_turn, climb_2d, faces_backwards, feet_forward, flex_limit, median_in,
-        neck_towards, search_1d, segment_distance,
+        neck_towards, on_other_thigh, search_1d, segment_distance,
     };
     use crate::body::{Cylinder, State};
     use glam::DVec3;
@@ -3028,6 +3065,32 @@ mod tests {
             assert!((x - ca).abs() < 0.002, "1-d optimum {x} for {ca}");
         }
         assert!(scored < rescoring, "{scored} points vs {rescoring}");
+    }
+
+    #[test]
+    fn a_thigh_on_the_other_one_pays_the_weight() {
+        // Hips 200 mm apart, the right thigh hanging 400 mm.
+        let (lh, rh) = (
+            DVec3::new(0.0, 100.0, 900.0),
+            DVec3::new(0.0, -100.0, 900.0),
+        );
+        let right = (rh, rh - DVec3::Z * 400.0);
+        let hanging = -DVec3::Z * 400.0;
+        assert_eq!(on_other_thigh((lh, hanging), right, 50.0, 0.3), 0.0);
+        // Aimed at the right knee: 0 mm from its axis there.
+        let onto = right.1 - lh;
+        assert_eq!(on_other_thigh((lh, onto), right, 50.0, 0.3), 0.3);
+        // Swung 30° inwards (towards -y): its knee 400 sin 30° = 200 mm
+        // across and 400 cos 30° = 346 mm down, on the right thigh's axis.
+        let a = 30f64.to_radians();
+        let inwards = DVec3::new(0.0, -a.sin(), -a.cos()) * 400.0;
+        assert_eq!(on_other_thigh((lh, inwards), right, 50.0, 0.3), 0.3);
+        // Swung 10° inwards: its knee 200 - 400 sin 10° = 130.5 mm from
+        // the right thigh's axis.
+        let a = 10f64.to_radians();
+        let slightly = DVec3::new(0.0, -a.sin(), -a.cos()) * 400.0;
+        assert_eq!(on_other_thigh((lh, slightly), right, 130.0, 0.3), 0.0);
+        assert_eq!(on_other_thigh((lh, slightly), right, 131.0, 0.3), 0.3);
     }
 
     #[test]
