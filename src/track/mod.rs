@@ -2666,8 +2666,6 @@ fn neck_towards(bp: DVec3, neck: DVec3, head: DVec3, neck_len: f64, head_len: f6
     e * cos_a + side * sin_a
 }
 
-/// Of a girdle's measured turn `phi`, half of it and none, the one `score`
-/// rates highest; ties keep the larger turn (the measurement's).
 /// A thigh flexes at most 125° from hanging along the spine, and extends
 /// backwards at most 35° (`pelvis_fwd`: the pelvis's forward direction).
 fn hip_limit(spine: DVec3, pelvis_fwd: DVec3, lw: f64) -> impl Fn(DVec3) -> f64 + Copy {
@@ -2708,6 +2706,8 @@ fn on_other_thigh(
     }
 }
 
+/// Of a girdle's measured turn `phi`, half of it and none, the one `score`
+/// rates highest; ties keep the larger turn (the measurement's).
 fn checked_turn(phi: f64, mut score: impl FnMut(f64) -> f64) -> f64 {
     let mut best = (f64::MIN, phi);
     for c in [phi, 0.5 * phi, 0.0] {
@@ -2750,7 +2750,6 @@ fn feet_forward(s: &State) -> [f64; 2] {
     [s.dir(Joint::LFoot).dot(fwd), s.dir(Joint::RFoot).dot(fwd)]
 }
 
-/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
 /// The directions a collapsed limb's all-round search tries: `n` spread
 /// over the sphere, the torso's only those above the horizontal (a root
 /// drifted too high fits a crouching body below it with the spine upside
@@ -2759,6 +2758,7 @@ fn all_round(cyl: Cylinder, n: usize) -> impl Iterator<Item = DVec3> {
     fibonacci_sphere(n).filter(move |d| cyl != Cylinder::Torso || d.z >= 0.0)
 }
 
+/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
 fn fibonacci_sphere(n: usize) -> impl Iterator<Item = DVec3> {
     let golden = PI * (3.0 - 5f64.sqrt());
     (0..n).map(move |i| {
