@@ -50,6 +50,29 @@ const AXES: [DVec3; 6] = [
     DVec3::NEG_Z,
 ];
 
+/// The legs, left first (the order they are fitted in): hip, knee, ankle
+/// and foot joints; thigh, shank and foot cylinders.
+pub const LEGS: [(Joint, Joint, Joint, Joint, Cylinder, Cylinder, Cylinder); 2] = [
+    (
+        Joint::LHip,
+        Joint::LKnee,
+        Joint::LAnkle,
+        Joint::LFoot,
+        Cylinder::LThigh,
+        Cylinder::LShank,
+        Cylinder::LFoot,
+    ),
+    (
+        Joint::RHip,
+        Joint::RKnee,
+        Joint::RAnkle,
+        Joint::RFoot,
+        Cylinder::RThigh,
+        Cylinder::RShank,
+        Cylinder::RFoot,
+    ),
+];
+
 /// The arms, left then right: shoulder, elbow and hand joints, upper-arm and
 /// forearm cylinders.
 pub const ARMS: [(Joint, Joint, Joint, Cylinder, Cylinder); 2] = [
@@ -1451,32 +1474,10 @@ impl Tracker {
         }
         let torso_excl = self.torso_section(root, spine, s.dir(Joint::LHip));
         let mut pos = s.positions(&lengths);
-        // Forward of the pelvis, for the knee limit.
-        let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip))
-            .cross(spine)
-            .normalize_or(DVec3::X);
+        let pelvis_fwd = pelvis_forward(&pos, spine);
 
         // --- Legs.
-        for (hip, knee, ankle, foot, ct, cs, cf) in [
-            (
-                Joint::LHip,
-                Joint::LKnee,
-                Joint::LAnkle,
-                Joint::LFoot,
-                Cylinder::LThigh,
-                Cylinder::LShank,
-                Cylinder::LFoot,
-            ),
-            (
-                Joint::RHip,
-                Joint::RKnee,
-                Joint::RAnkle,
-                Joint::RFoot,
-                Cylinder::RThigh,
-                Cylinder::RShank,
-                Cylinder::RFoot,
-            ),
-        ] {
+        for (hip, knee, ankle, foot, ct, cs, cf) in LEGS {
             let hp = pos.get(hip);
             let limit = hip_limit(spine, pelvis_fwd, lw);
             // The left thigh stays off the right one as predicted.
@@ -2501,26 +2502,15 @@ impl Tracker {
         let lengths = self.profile.lengths;
         let pos = s.positions(&lengths);
         let spine = s.dir(Joint::Breast);
-        let pelvis_fwd = (pos.get(Joint::LHip) - pos.get(Joint::RHip))
-            .cross(spine)
-            .normalize_or(DVec3::X);
-        let (hip, knee, ankle, ct, cs) = if right {
-            let (c1, c2) = (Cylinder::RThigh, Cylinder::RShank);
-            (Joint::RHip, Joint::RKnee, Joint::RAnkle, c1, c2)
-        } else {
-            let (c1, c2) = (Cylinder::LThigh, Cylinder::LShank);
-            (Joint::LHip, Joint::LKnee, Joint::LAnkle, c1, c2)
-        };
+        let pelvis_fwd = pelvis_forward(&pos, spine);
+        let (hip, knee, ankle, _, ct, cs, _) = LEGS[usize::from(right)];
         let torso_excl = self.torso_section(pos.get(Joint::Root), spine, s.dir(Joint::LHip));
         self.claims.clear();
         self.claims.resize(hull.surface_count(), 0);
         self.snapshot_claims();
         let (hp, l1, l2) = (pos.get(hip), lengths.get(knee), lengths.get(ankle));
         let (u, w) = (s.dir(knee), s.dir(ankle));
-        for (a, d, len, c) in [(hp, u, l1, ct), (pos.get(knee), w, l2, cs)] {
-            let r = self.radius(c);
-            self.claim(hull, a, d, len, r, c, torso_excl, false);
-        }
+        self.claim_chain(hull, hp, [(u, l1, ct), (w, l2, cs)], torso_excl);
         let lw = self.params.joint_limit_weight;
         self.recover_chain(
             hull,
@@ -2664,6 +2654,14 @@ fn neck_towards(bp: DVec3, neck: DVec3, head: DVec3, neck_len: f64, head_len: f6
     let sin_a = (1.0 - cos_a * cos_a).sqrt();
     let side = (neck - e * neck.dot(e)).normalize_or(basis(e).0);
     e * cos_a + side * sin_a
+}
+
+/// The pelvis's forward direction: left hip minus right hip, crossed with
+/// the spine (for the hip's and knee's limits).
+fn pelvis_forward(pos: &JointPositions, spine: DVec3) -> DVec3 {
+    (pos.get(Joint::LHip) - pos.get(Joint::RHip))
+        .cross(spine)
+        .normalize_or(DVec3::X)
 }
 
 /// A thigh flexes at most 125° from hanging along the spine, and extends
