@@ -576,13 +576,16 @@ fn a_legs_chain_is_reacquired_from_its_own_claimed_voxels() {
     let dir = tempfile::tempdir().unwrap();
     let (_, mut walk, mut tracker) = CarvedWalk::tracked(dir.path(), 120);
     let first = walk.first();
-    // The limbs' recent evidence, which a re-acquisition is measured by.
-    for i in first + 1..first + 60 {
-        tracker.track(walk.carve(i));
-    }
     let off = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
     let mut worst: f64 = 0.0;
+    let mut tracked = first;
     for i in [first + 60, first + 80, first + 100] {
+        // The limbs' recent evidence, which a re-acquisition is measured
+        // by, and their fit the frameset before, near which it looks.
+        for k in tracked + 1..i {
+            tracker.track(walk.carve(k));
+        }
+        tracked = i - 1;
         let truth = walk.truth(i);
         let hull = walk.carve(i);
         let exact = State::from_positions(&truth);
@@ -612,6 +615,60 @@ fn a_legs_chain_is_reacquired_from_its_own_claimed_voxels() {
         worst <= 10.0,
         "a re-acquired bone ends {worst:.1}° off the truth"
     );
+}
+
+/// A part fitted well the frameset before is re-acquired only near where
+/// it was (`TrackParams::max_jump_deg`, 50°: no bone turns that far in a
+/// frameset), and one that fitted poorly is sought all round. Here the
+/// walk's right arm is put pointing up along the spine (170° off the
+/// truth) while its recent searches scored well: in the next frameset the
+/// arm's searches find next to nothing there, and its all-round search
+/// looks only within 50° of that direction. That frameset's poor scores
+/// free it, and in the one after it is found hanging where it is. With the
+/// limit off the first all-round search already finds it.
+#[test]
+fn an_arm_that_fitted_well_is_reacquired_near_it_and_one_that_did_not_anywhere() {
+    use voxcap_core::skeleton::Joint;
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
+    let first = walk.first();
+    let at = first + 60;
+    let off = |a: glam::DVec3, b: glam::DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+    let mut runs = Vec::new();
+    for max_jump_deg in [50.0, 0.0] {
+        let mut params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
+        params.max_jump_deg = max_jump_deg;
+        // The walk's arm scores 60–85 % of its median here.
+        params.jump_good_fraction = 0.5;
+        let mut tracker =
+            voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
+                .expect("the T-pose starts the tracker");
+        for i in first + 1..at {
+            tracker.track(walk.carve(i));
+        }
+        let mut moved = *tracker.state();
+        let up = moved.dir(Joint::Breast);
+        moved.set_dir(Joint::RElbow, up);
+        moved.set_dir(Joint::RHand, up);
+        tracker.reset(moved);
+        let mut run = Vec::new();
+        for i in [at, at + 1] {
+            let truth = walk.truth(i);
+            let true_upper = (truth.get(Joint::RElbow) - truth.get(Joint::RShoulder)).normalize();
+            let out = tracker.track(walk.carve(i));
+            let upper = out.state.dir(Joint::RElbow);
+            run.push((off(upper, up), off(upper, true_upper)));
+        }
+        eprintln!("max_jump_deg {max_jump_deg}: (off where it was put, off the truth) {run:.1?}");
+        runs.push(run);
+    }
+    let (held, free) = (&runs[0], &runs[1]);
+    // Measured: held 27.5° from where it was put (167° off the truth),
+    // then 5.2° off the truth; with the limit off 4.9° off it at once.
+    assert!(held[0].0 <= 50.0, "held: {held:.1?}");
+    assert!(held[0].1 >= 90.0, "held: {held:.1?}");
+    assert!(held[1].1 <= 15.0, "freed: {held:.1?}");
+    assert!(free[0].1 <= 15.0, "limit off: {free:.1?}");
 }
 
 /// The limb gather (`gather_capsule`, 16 lanes where the CPU has AVX-512,

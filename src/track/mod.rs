@@ -160,6 +160,23 @@ pub struct TrackParams {
     /// recent median searches all directions around the joint.
     pub recover_fraction: f64,
     pub recover_directions: usize,
+    /// A part fitted well in the frameset before (its last search scored
+    /// at least `jump_good_fraction` of its recent median) has its
+    /// all-round searches (alone, or as a chain's bone) look only within
+    /// `max_jump_deg` of its direction there: in the CMU motions' truth no
+    /// bone turns more than 34° between two framesets. Its score can still
+    /// fall when another part's claims or the torso's exclusion hide its
+    /// voxels, and an all-round search then takes whatever scores best
+    /// elsewhere: in CMU 131_01 seed 3 (paper16) at pulse 146 the right
+    /// elbow rests on the raised right thigh, whose claims hold the arm's
+    /// lower voxels; the upper arm scored 435 (a third of its median of
+    /// 1 360), and its all-round search took a direction 70° off, out
+    /// sideways (the arm lost for pulses 146–156; with the limit, 148–155).
+    /// A part that fitted poorly the frameset before may be anywhere, and
+    /// is sought all round. The ordinary searches are not limited. 0 turns
+    /// this off.
+    pub max_jump_deg: f64,
+    pub jump_good_fraction: f64,
     /// A two-bone chain (arm, leg) one of whose searches scored under this
     /// fraction of its recent median is re-acquired as a whole.
     pub chain_recover_fraction: f64,
@@ -338,6 +355,8 @@ impl Default for TrackParams {
             limb_history_len: 150,
             recover_fraction: 0.55,
             recover_directions: 400,
+            max_jump_deg: 50.0,
+            jump_good_fraction: 0.7,
             chain_recover_fraction: 0.35,
             chain_drop_fraction: 0.4,
             max_torso_twist_deg: 50.0,
@@ -432,6 +451,9 @@ pub struct Tracker {
     hull_bottom_z: Option<f64>,
     /// The head centre found on the current hull (see [`Tracker::find_head`]).
     head_found: Option<DVec3>,
+    /// Per cylinder: fitted well in the frameset before (see
+    /// [`TrackParams::max_jump_deg`]).
+    fitted_well: [bool; 12],
 }
 
 /// The buffers a search works in.
@@ -531,6 +553,7 @@ impl Tracker {
             backwards: 0,
             centre_scratch: Default::default(),
             hull_bottom_z: None,
+            fitted_well: [false; 12],
             head_found: None,
         };
         t.girdle_cos = girdle_cos;
@@ -1923,6 +1946,11 @@ impl Tracker {
     /// again from elsewhere when it explains too little or faces backwards.
     pub fn track(&mut self, hull: &Hull) -> TrackOutput {
         self.hull_bottom_z = hull.surface_mm.iter().map(|p| p.z as f64).reduce(f64::min);
+        for c in Cylinder::ALL {
+            let h = &self.limb_history[c.index()];
+            let good = self.params.jump_good_fraction * self.median(h);
+            self.fitted_well[c.index()] = h.len() >= 6 && h.back().is_some_and(|&v| v >= good);
+        }
         self.head_found = None;
         let lengths = self.profile.lengths;
         let pred = self.predict();
@@ -2301,7 +2329,11 @@ impl Tracker {
             let mut best = (f64::MIN, d);
             let mut bounds = std::mem::take(&mut self.sc.sub_bounds);
             self.sc.probe_sub.bound_chunks(&mut bounds);
+            let reach = self.jump_reach(cyl);
             for cand in all_round(cyl, self.params.recover_directions) {
+                if !reach.holds(cand) {
+                    continue;
+                }
                 let (sc, _) = score_on_pruned(
                     &self.sc.probe_sub,
                     &bounds,
@@ -2384,6 +2416,20 @@ impl Tracker {
             || last < self.params.chain_drop_fraction * recent
     }
 
+    /// The directions `cyl` may be re-acquired in this frameset (see
+    /// [`TrackParams::max_jump_deg`]).
+    fn jump_reach(&self, cyl: Cylinder) -> Cone {
+        let max = self.params.max_jump_deg;
+        if max > 0.0 && self.fitted_well[cyl.index()] {
+            Cone {
+                axis: self.state.dir(cyl.child()),
+                cos: max.to_radians().cos(),
+            }
+        } else {
+            Cone::ALL
+        }
+    }
+
     /// Re-acquires a two-bone chain (upper arm and forearm, thigh and shank)
     /// whose fit collapsed: from each of `starts` (the chain's current root
     /// joint first, then alternatives the girdle allows), the best few
@@ -2429,6 +2475,7 @@ impl Tracker {
             pool.resize_with(workers, Scratch::default);
         }
         let (widen, claims) = (self.widen, &self.claims_before_chain);
+        let reach = [self.jump_reach(c1), self.jump_reach(c2)];
         let claimed_weight = params.claimed_weight as f32;
         // Per start: the score of `current` (first start only), then the
         // best chain and its score.
@@ -2455,7 +2502,7 @@ impl Tracker {
             let up = |u: DVec3| upper_at(start, u);
             let lo = |u: DVec3, f: DVec3| lower_at(start, u, f);
             let bones = [(l1, r1, w1), (l2, r2, w2)];
-            let (u, f) = best_chain_in(params, widen, sc, start, bones, &up, &lo);
+            let (u, f) = best_chain_in(params, widen, sc, start, bones, reach, &up, &lo);
             (now, total(&sc.probe, start, u, f), u, f)
         };
         let mut found: Vec<(usize, (f64, f64, DVec3, DVec3))> = pool[..workers]
@@ -2564,8 +2611,9 @@ impl Tracker {
 }
 
 /// The best chain from `start` on the probe gathered in `sc`: coarse
-/// directions all around, then refined. `bones`: length, radius (with the
-/// tolerance) and core weight of the upper and lower bone.
+/// directions all around (within each bone's `reach`), then refined.
+/// `bones`: length, radius (with the tolerance) and core weight of the
+/// upper and lower bone.
 #[allow(clippy::too_many_arguments)]
 fn best_chain_in(
     params: &TrackParams,
@@ -2573,6 +2621,7 @@ fn best_chain_in(
     sc: &mut Scratch,
     start: DVec3,
     bones: [(f64, f64, f64); 2],
+    reach: [Cone; 2],
     pen_upper: Penalty,
     pen_lower: PairPenalty,
 ) -> (DVec3, DVec3) {
@@ -2584,6 +2633,7 @@ fn best_chain_in(
     );
     sc.probe_sub.bound_chunks(&mut bounds);
     let mut ups: Vec<(f64, DVec3)> = fibonacci_sphere(n)
+        .filter(|u| reach[0].holds(*u))
         .map(|u| {
             let s = score_on_pruned(&sc.probe_sub, &bounds, params, w1, start, u, l1, r1).0;
             (s - pen_upper(u) * s.abs().max(1.0), u)
@@ -2612,7 +2662,7 @@ fn best_chain_in(
         sc.probe_sub
             .select_near_segment(e, e, reach2 as f32, &mut near);
         near.bound_chunks(&mut near_bounds);
-        for f in fibonacci_sphere(n) {
+        for f in fibonacci_sphere(n).filter(|f| reach[1].holds(*f)) {
             let b = score_on_pruned(&near, &near_bounds, params, w2, elbow, f, l2, r2).0;
             let s = a + b;
             // The penalties (≥ 0) can only lower a chain that already loses.
@@ -2746,6 +2796,26 @@ fn feet_forward(s: &State) -> [f64; 2] {
         .cross(s.dir(Joint::Breast))
         .normalize_or(DVec3::X);
     [s.dir(Joint::LFoot).dot(fwd), s.dir(Joint::RFoot).dot(fwd)]
+}
+
+/// The unit directions within an angle of an axis.
+#[derive(Clone, Copy, Debug)]
+struct Cone {
+    axis: DVec3,
+    /// The cosine of the angle.
+    cos: f64,
+}
+
+impl Cone {
+    /// Every direction.
+    const ALL: Cone = Cone {
+        axis: DVec3::Z,
+        cos: -1.0,
+    };
+
+    fn holds(&self, d: DVec3) -> bool {
+        d.dot(self.axis) >= self.cos
+    }
 }
 
 /// The directions a collapsed limb's all-round search tries: `n` spread
