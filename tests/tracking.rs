@@ -620,7 +620,7 @@ fn a_legs_chain_is_reacquired_from_its_own_claimed_voxels() {
 /// A part fitted well the frameset before is re-acquired only near where
 /// it was (`TrackParams::max_jump_deg`, 50°: no bone turns that far in a
 /// frameset), and one that fitted poorly is sought all round. Here the
-/// walk's right arm is put pointing up along the spine (170° off the
+/// walk's right arm is put pointing up along the spine (167° off the
 /// truth) while its recent searches scored well: in the next frameset the
 /// arm's searches find next to nothing there, and its all-round search
 /// looks only within 50° of that direction. That frameset's poor scores
