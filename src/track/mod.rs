@@ -1942,6 +1942,17 @@ impl Tracker {
         self.fit_pass(hull, s1, &Cylinder::ALL, 0.5)
     }
 
+    /// [`Self::fit_from`] a start other than the prediction (a relocation,
+    /// a turn half round): a hypothesis of its own, whose parts are
+    /// re-acquired all round, not only near the fit it would replace (see
+    /// [`TrackParams::max_jump_deg`]).
+    fn fit_afresh(&mut self, hull: &Hull, start: State) -> (State, [u32; 12], u32) {
+        let kept = std::mem::take(&mut self.fitted_well);
+        let fit = self.fit_from(hull, start);
+        self.fitted_well = kept;
+        fit
+    }
+
     /// Tracks one frameset's hull: [`Self::fit_from`] the prediction, tried
     /// again from elsewhere when it explains too little or faces backwards.
     pub fn track(&mut self, hull: &Hull) -> TrackOutput {
@@ -1974,7 +1985,7 @@ impl Tracker {
                 let mut start = self.last_good;
                 start.root.x = c.x;
                 start.root.y = c.y;
-                let (c2, f2, h2) = self.fit_from(hull, start);
+                let (c2, f2, h2) = self.fit_afresh(hull, start);
                 let t2 = sum(&f2, h2);
                 if t2 > total * 1.05 {
                     self.relocations += 1;
@@ -2001,7 +2012,7 @@ impl Tracker {
             for j in Joint::ALL.into_iter().skip(2) {
                 start.set_dir(j, q * s.dir(j));
             }
-            let (c2, f2, h2) = self.fit_from(hull, start);
+            let (c2, f2, h2) = self.fit_afresh(hull, start);
             let t2 = sum(&f2, h2);
             if feet_forward(&c2).iter().sum::<f64>() > 0.0 && t2 >= total * self.params.flip_margin
             {
