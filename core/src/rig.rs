@@ -70,7 +70,7 @@ pub struct CameraEntry {
     pub cx: f64,
     /// Principal point y, pixels.
     pub cy: f64,
-    /// Skew K[0][1] (normally 0).
+    /// Skew `K[0][1]` (normally 0).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub skew: f64,
     /// OpenCV distortion `[k1, k2, p1, p2, k3]`.

@@ -29,7 +29,7 @@ pub struct Scene {
     /// the blend into the motion, the motion. Later passes loop from
     /// `loop_start` (the motion's first frame, or 0 when every pass opens
     /// with the T-pose); the sequence ends where the
-    /// motion comes nearest to that frame again (see [`natural_end`]), and
+    /// motion comes nearest to that frame again (see `natural_end`), and
     /// its last second blends into it, so the person never jumps.
     pub poses: Vec<JointPositions>,
     pub loop_start: usize,

@@ -6,7 +6,7 @@
 //!
 //! The format choice and the per-buffer decoding ([`FrameDecoder`]) are
 //! device-independent and tested on every build; the device itself
-//! ([`V4l2Camera`], feature `v4l2`, through the `v4l` crate) needs a
+//! (`V4l2Camera`, feature `v4l2`, through the `v4l` crate) needs a
 //! `/dev/video*` node, which none of our CI machines has.
 
 use super::convert::{Unwrap32, grey_to_mono8, mjpeg_to_mono8, v4l2_timestamp_us, yuyv_to_mono8};

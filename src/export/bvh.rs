@@ -1,6 +1,6 @@
 //! BVH (Biovision hierarchy) writer.
 //!
-//! The hierarchy is [`kinematics::Hierarchy`] built from the measured bone
+//! The hierarchy is [`super::kinematics::Hierarchy`] built from the measured bone
 //! lengths, in BVH's usual axes: Y up, the rest pose facing +Z, so
 //! `(x, y, z)_bvh = (x, z, −y)_world`; millimetres. The root has six channels
 //! (`Xposition Yposition Zposition Zrotation Xrotation Yrotation`), every

@@ -1953,7 +1953,7 @@ impl Tracker {
         fit
     }
 
-    /// Tracks one frameset's hull: [`Self::fit_from`] the prediction, tried
+    /// Tracks one frameset's hull: `fit_from` the prediction, tried
     /// again from elsewhere when it explains too little or faces backwards.
     pub fn track(&mut self, hull: &Hull) -> TrackOutput {
         self.hull_bottom_z = hull.surface_mm.iter().map(|p| p.z as f64).reduce(f64::min);
@@ -2553,9 +2553,11 @@ impl Tracker {
     /// One leg of `s` (the right when `right`) re-acquired as after its
     /// collapse in a fit pass whose searches left it where `s` has it: the
     /// pass's claims hold that thigh's and shank's voxels only, as after
-    /// the leg's own searches in a pass that fits the legs first. The new
-    /// thigh and shank directions, or `None` when no chain explains clearly
-    /// more than the leg as it is.
+    /// the leg's own searches in a pass that fits the legs first, and the
+    /// tracker's last frameset limits where a bone that fitted well there
+    /// is sought (see [`TrackParams::max_jump_deg`]). The new thigh and
+    /// shank directions, or `None` when no chain explains clearly more than
+    /// the leg as it is.
     pub fn reacquire_leg(&mut self, hull: &Hull, s: &State, right: bool) -> Option<(DVec3, DVec3)> {
         let lengths = self.profile.lengths;
         let pos = s.positions(&lengths);

@@ -1,5 +1,5 @@
 //! Prediction of each state parameter from its recent values: the paper's
-//! GM(1,1) grey model (its ref. [13]), and a constant-velocity predictor to
+//! GM(1,1) grey model (its ref. \[13\]), and a constant-velocity predictor to
 //! compare it against.
 //!
 //! GM(1,1) on a window `x⁰(1..n)` (all positive):

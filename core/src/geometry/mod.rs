@@ -228,7 +228,7 @@ pub struct Intrinsics {
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
-    /// K[0][1]. OpenCV's `projectPoints` ignores it; real calibrations have 0.
+    /// `K[0][1]`. OpenCV's `projectPoints` ignores it; real calibrations have 0.
     #[serde(default)]
     pub skew: f64,
     pub distortion: Distortion,
