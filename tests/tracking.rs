@@ -185,6 +185,11 @@ fn fast_replay_is_deterministic() {
     }
 }
 
+/// The angle between two unit directions, degrees.
+fn angle_deg(a: glam::DVec3, b: glam::DVec3) -> f64 {
+    a.dot(b).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
 /// A walk rendered through paper16 into `dir`, and a reconstructor that
 /// carves its framesets.
 struct CarvedWalk {
@@ -232,11 +237,19 @@ impl CarvedWalk {
     ) {
         let (cfg, mut walk) = Self::render(dir, frames);
         let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
-        let first = walk.first();
-        let tracker =
-            voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
-                .expect("the T-pose starts the tracker");
+        let tracker = walk.start(&cfg, &params);
         (params, walk, tracker)
+    }
+
+    /// A tracker with `params` started on the first frameset (the T-pose).
+    fn start(
+        &mut self,
+        cfg: &Config,
+        params: &voxcap::track::TrackParams,
+    ) -> voxcap::track::Tracker {
+        let first = self.first();
+        voxcap::pipeline::start_tracker(self.carve(first), cfg.volume.voxel_mm, None, params)
+            .expect("the T-pose starts the tracker")
     }
 
     /// [`Self::render`], and a [`voxcap::pipeline::Tracking`] (releasing
@@ -570,13 +583,12 @@ fn a_shoulder_turned_off_its_arm_is_turned_back() {
 /// the right shank stayed lost at pulse 242, 554 mm off.)
 #[test]
 fn a_legs_chain_is_reacquired_from_its_own_claimed_voxels() {
-    use glam::{DQuat, DVec3};
+    use glam::DQuat;
     use voxcap::body::State;
     use voxcap_core::skeleton::Joint;
     let dir = tempfile::tempdir().unwrap();
     let (_, mut walk, mut tracker) = CarvedWalk::tracked(dir.path(), 120);
     let first = walk.first();
-    let off = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
     let mut worst: f64 = 0.0;
     let mut tracked = first;
     for i in [first + 60, first + 80, first + 100] {
@@ -602,7 +614,10 @@ fn a_legs_chain_is_reacquired_from_its_own_claimed_voxels() {
                 let (u, w) = tracker.reacquire_leg(hull, &bad, right).unwrap_or_else(|| {
                     panic!("frameset {i}: the {hip:?} leg's shank {deg}° off stays lost")
                 });
-                let (thigh, shank) = (off(u, exact.dir(knee)), off(w, exact.dir(ankle)));
+                let (thigh, shank) = (
+                    angle_deg(u, exact.dir(knee)),
+                    angle_deg(w, exact.dir(ankle)),
+                );
                 eprintln!(
                     "frameset {i}, {hip:?}, shank {deg}° off: thigh {thigh:.1}°, shank {shank:.1}° off the truth"
                 );
@@ -633,16 +648,13 @@ fn an_arm_that_fitted_well_is_reacquired_near_it_and_one_that_did_not_anywhere()
     let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
     let first = walk.first();
     let at = first + 60;
-    let off = |a: glam::DVec3, b: glam::DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
     let mut runs = Vec::new();
     for max_jump_deg in [50.0, 0.0] {
         let mut params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
         params.max_jump_deg = max_jump_deg;
         // The walk's arm scores 60–85 % of its median here.
         params.jump_good_fraction = 0.5;
-        let mut tracker =
-            voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
-                .expect("the T-pose starts the tracker");
+        let mut tracker = walk.start(&cfg, &params);
         for i in first + 1..at {
             tracker.track(walk.carve(i));
         }
@@ -657,7 +669,7 @@ fn an_arm_that_fitted_well_is_reacquired_near_it_and_one_that_did_not_anywhere()
             let true_upper = (truth.get(Joint::RElbow) - truth.get(Joint::RShoulder)).normalize();
             let out = tracker.track(walk.carve(i));
             let upper = out.state.dir(Joint::RElbow);
-            run.push((off(upper, up), off(upper, true_upper)));
+            run.push((angle_deg(upper, up), angle_deg(upper, true_upper)));
         }
         eprintln!("max_jump_deg {max_jump_deg}: (off where it was put, off the truth) {run:.1?}");
         runs.push(run);
@@ -865,8 +877,7 @@ fn no_true_bone_passes_through_the_torso() {
     let (cfg, mut walk) = CarvedWalk::render(dir.path(), 120);
     let params = voxcap::replay::track_params(&cfg, cfg.volume.voxel_mm);
     let first = walk.first();
-    let t = voxcap::pipeline::start_tracker(walk.carve(first), cfg.volume.voxel_mm, None, &params)
-        .expect("initialised from the T-pose");
+    let t = walk.start(&cfg, &params);
     let r = t.profile().radius(Cylinder::Torso);
     let f = params.torso_pierce_fraction;
     let mut checked = 0;
